@@ -1,0 +1,3 @@
+from forksight.cli.main import main
+
+main()

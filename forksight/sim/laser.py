@@ -1,0 +1,179 @@
+"""2D safety-scanner model: vectorised ray casting of a scan plane against the scene cuboids.
+
+Each beam is a small cone: it is cast as a few sub-rays across its divergence, horizontally
+and vertically, so edges produce mixed pixels and a scan plane that grazes the top of the
+blocks loses them — as on a real vehicle (thesis §3.3 comments, §7.3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from forksight.formats import LaserScan
+from forksight.geometry import Pose3
+from forksight.sim.scene import Scene
+
+
+@dataclass(frozen=True)
+class LaserModel:
+    """Datasheet figures of a scanner plus the noise model used by the simulator."""
+
+    name: str
+    fov_deg: float
+    resolution_deg: float
+    period_s: float
+    max_range: float
+    range_sigma: float = 0.010  # thesis quotes ±2 cm accuracy → σ ≈ 1 cm
+    bearing_sigma_deg: float = 0.05
+    divergence_deg: float = 0.20
+    range_quantum: float = 0.001
+    dropout: float = 0.002  # probability a beam returns nothing
+    mixed_pixel: float = 0.5  # probability an edge beam returns a blend, not the first echo
+    min_hit_fraction: float = 0.4  # share of the beam footprint that must hit something
+
+    @property
+    def n_beams(self) -> int:
+        return int(round(self.fov_deg / self.resolution_deg)) + 1
+
+    @property
+    def start_angle(self) -> float:
+        return -np.deg2rad(self.fov_deg) / 2
+
+    @property
+    def end_angle(self) -> float:
+        return np.deg2rad(self.fov_deg) / 2
+
+    def with_(self, **kw) -> LaserModel:
+        return replace(self, **kw)
+
+
+LASER_MODELS: dict[str, LaserModel] = {
+    # SICK S3000 Standard: 190°, 0.25° (or 0.5°), 120 ms scan cycle (thesis vehicle).
+    "sick_s3000": LaserModel("sick_s3000", 190.0, 0.25, 0.120, 30.0),
+    "sick_s3000_05": LaserModel("sick_s3000_05", 190.0, 0.5, 0.120, 30.0),
+    # SICK nanoScan3: 275°, 0.17°, 40 ms.
+    "sick_nanoscan3": LaserModel("sick_nanoscan3", 275.0, 0.17, 0.040, 40.0, divergence_deg=0.25),
+    # Hokuyo UST-10LX: 270°, 0.25°, 25 ms, ±40 mm.
+    "hokuyo_ust10lx": LaserModel(
+        "hokuyo_ust10lx", 270.0, 0.25, 0.025, 10.0, range_sigma=0.020, divergence_deg=0.25
+    ),
+}
+
+
+def laser_model(name: str) -> LaserModel:
+    from forksight.errors import InputError
+
+    if name not in LASER_MODELS:
+        raise InputError(f"unknown laser model '{name}' (known: {', '.join(sorted(LASER_MODELS))})")
+    return LASER_MODELS[name]
+
+
+def ray_cast(scene: Scene, origins: np.ndarray, dirs: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
+    """Distance to the first hit of each ray (NaN = none) and the index of the box hit
+    (−1 = floor or none). ``origins``/``dirs`` are (M, 3) in world coordinates; the floor is
+    the plane z = 0. Slab test in every box's own frame, all rays × all boxes at once."""
+    m = origins.shape[0]
+    best = np.full(m, np.inf)
+    idx = np.full(m, -1, dtype=int)
+    if len(scene):
+        c, s = np.cos(scene.yaws), np.sin(scene.yaws)
+        # world → box-local rotation (about z) applied to origins and directions
+        rel = origins[:, None, :] - scene.centers[None, :, :]  # (M, N, 3)
+        ox = c * rel[..., 0] + s * rel[..., 1]
+        oy = -s * rel[..., 0] + c * rel[..., 1]
+        oz = rel[..., 2]
+        dx = c[None] * dirs[:, None, 0] + s[None] * dirs[:, None, 1]
+        dy = -s[None] * dirs[:, None, 0] + c[None] * dirs[:, None, 1]
+        dz = np.broadcast_to(dirs[:, None, 2], dx.shape)
+        half = scene.sizes[None] / 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tmin = np.full(ox.shape, -np.inf)
+            tmax = np.full(ox.shape, np.inf)
+            for o, d, h in ((ox, dx, half[..., 0]), (oy, dy, half[..., 1]), (oz, dz, half[..., 2])):
+                t1 = (-h - o) / d
+                t2 = (h - o) / d
+                lo = np.where(np.abs(d) < 1e-12, np.where(np.abs(o) <= h, -np.inf, np.inf), np.minimum(t1, t2))
+                hi = np.where(np.abs(d) < 1e-12, np.where(np.abs(o) <= h, np.inf, -np.inf), np.maximum(t1, t2))
+                tmin = np.maximum(tmin, lo)
+                tmax = np.minimum(tmax, hi)
+        hit = (tmax >= tmin) & (tmax > 1e-6)
+        t = np.where(hit, np.where(tmin > 1e-6, tmin, np.inf), np.inf)
+        j = np.argmin(t, axis=1)
+        tj = t[np.arange(m), j]
+        better = tj < best
+        best[better] = tj[better]
+        idx[better] = j[better]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tf = np.where(dirs[:, 2] < -1e-9, -origins[:, 2] / dirs[:, 2], np.inf)
+    floor = tf < best
+    best[floor] = tf[floor]
+    idx[floor] = -1
+    best[best > max_range] = np.inf
+    return np.where(np.isfinite(best), best, np.nan), idx
+
+
+def _beam_pattern(div: float) -> np.ndarray:
+    """Sub-ray offsets (horizontal, vertical) in radians across the beam cone."""
+    h = div / 2
+    return np.array([[0.0, 0.0], [-h, 0.0], [h, 0.0], [0.0, -h], [0.0, h]])
+
+
+def simulate_scan(
+    scene: Scene,
+    world_T_laser: Pose3,
+    model: LaserModel,
+    rng: np.random.Generator,
+    t_ns: int = 0,
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    agv: str = "agv0",
+    return_truth: bool = False,
+) -> LaserScan | tuple[LaserScan, np.ndarray]:
+    """One noisy scan from ``world_T_laser``. ``velocity`` = (vx, vy, ω) of the laser in the
+    world during the sweep, so a moving vehicle skews the scan as a real one does.
+    With ``return_truth`` also returns the index of the box hit by each beam's centre ray."""
+    n = model.n_beams
+    nominal = np.linspace(model.start_angle, model.end_angle, n)
+    bearing = nominal + rng.normal(0.0, np.deg2rad(model.bearing_sigma_deg), n)
+    t_beam = np.linspace(0.0, model.period_s * model.fov_deg / 360.0, n)
+    pattern = _beam_pattern(np.deg2rad(model.divergence_deg))
+    k = pattern.shape[0]
+    az = bearing[:, None] + pattern[None, :, 0]  # (n, k)
+    el = np.broadcast_to(pattern[None, :, 1], az.shape)
+    local = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+    yaw_off = velocity[2] * t_beam
+    cy, sy = np.cos(yaw_off), np.sin(yaw_off)
+    dirs_w = local.reshape(-1, 3) @ world_T_laser.R.T
+    dirs_w = dirs_w.reshape(n, k, 3)
+    dx = cy[:, None] * dirs_w[..., 0] - sy[:, None] * dirs_w[..., 1]
+    dy = sy[:, None] * dirs_w[..., 0] + cy[:, None] * dirs_w[..., 1]
+    dirs_w = np.stack([dx, dy, dirs_w[..., 2]], axis=-1)
+    origin = world_T_laser.t[None, :] + np.outer(t_beam, [velocity[0], velocity[1], 0.0])
+    origins = np.repeat(origin, k, axis=0)
+    r, hit_idx = ray_cast(scene, origins, dirs_w.reshape(-1, 3), model.max_range)
+    r = r.reshape(n, k)
+    hits = np.isfinite(r)
+    frac = hits.mean(axis=1)
+    centre = r[:, 0]
+    rmin = np.nanmin(np.where(hits, r, np.inf), axis=1)
+    rmax = np.nanmax(np.where(hits, r, -np.inf), axis=1)
+    cnt = hits.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rmean = np.where(hits, r, 0.0).sum(axis=1) / cnt
+    edge = (rmax - rmin) > 0.05
+    blend = edge & (rng.random(n) < model.mixed_pixel)
+    out = np.where(edge, np.where(blend, rmean, rmin), np.where(np.isfinite(centre), centre, rmin))
+    out = np.where(frac >= model.min_hit_fraction, out, np.nan)
+    out = out + rng.normal(0.0, model.range_sigma, n)
+    out[rng.random(n) < model.dropout] = np.nan
+    if model.range_quantum > 0:
+        out = np.round(out / model.range_quantum) * model.range_quantum
+    out[~np.isfinite(out) | (out <= 0) | (out > model.max_range)] = np.nan
+    scan = LaserScan(
+        ranges=out, start_angle=model.start_angle, end_angle=model.end_angle,
+        t_ns=int(t_ns), frame_id="laser", agv=agv,
+    )
+    if return_truth:
+        return scan, hit_idx.reshape(n, k)[:, 0]
+    return scan
