@@ -6,6 +6,12 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test lint bootstrap clean bench qualify
 
+# Extra prerequisites of `make test` (system packages, browsers) come from mk/*.mk files,
+# each appending to TEST_DEPS; they install idempotently.
+TEST_DEPS :=
+.DEFAULT_GOAL := bootstrap
+-include mk/*.mk
+
 bootstrap: $(STAMP)
 
 $(STAMP): pyproject.toml
@@ -17,7 +23,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	@$(VENV)/bin/forksight demo
 
-test: $(STAMP)
+test: $(STAMP) $(TEST_DEPS)
 	@$(PY) -m pytest -q -p no:cacheprovider
 
 lint: $(STAMP)
