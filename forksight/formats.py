@@ -119,7 +119,10 @@ def scan_from_dict(d: Any, where: str = "scan") -> LaserScan:
         raise InputError(
             f"{where}: intensities has {len(inten)} values but ranges has {len(raw)}"
         )
-    intens = np.asarray(inten, dtype=float) if inten else None
+    try:
+        intens = np.asarray(inten, dtype=float) if inten else None
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{where}: field 'intensities' must hold numbers") from exc
     return LaserScan(
         ranges=rng,
         start_angle=start,
@@ -236,8 +239,13 @@ def _matrix(d: dict, key: str, rows: int | None, cols: int | None, where: str) -
     if not isinstance(m, dict) or "data" not in m:
         raise InputError(f"{where}: field '{key}' must have rows, cols, data")
     data = m["data"]
-    r = int(m.get("rows", rows or 1))
-    c = int(m.get("cols", cols or len(data)))
+    if not isinstance(data, list):
+        raise InputError(f"{where}: field '{key}.data' must be a list of numbers")
+    try:
+        r = int(m.get("rows", rows or 1))
+        c = int(m.get("cols", cols or len(data)))
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{where}: field '{key}' rows/cols must be integers") from exc
     if (rows and r != rows) or (cols and c != cols) or len(data) != r * c:
         raise InputError(f"{where}: field '{key}' must be {rows or r}x{cols or c} with {r * c} values")
     arr = np.asarray([_finite_number(v, key, where) for v in data]).reshape(r, c)
@@ -249,7 +257,7 @@ def intrinsics_from_dict(d: Any, where: str = "camera_info") -> CameraIntrinsics
         raise InputError(f"{where}: camera_info must be a YAML mapping")
     w = _need(d, "image_width", where)
     h = _need(d, "image_height", where)
-    if not isinstance(w, int) or not isinstance(h, int) or w <= 0 or h <= 0:
+    if any(isinstance(v, bool) or not isinstance(v, int) or v <= 0 for v in (w, h)):
         raise InputError(f"{where}: image_width/image_height must be positive integers")
     K = _matrix(d, "camera_matrix", 3, 3, where)
     D = _matrix(d, "distortion_coefficients", 1, None, where).ravel()

@@ -30,6 +30,7 @@ class PalletInstance:
     loaded: bool = False
     worn: float = 0.0  # 0 = nominal, 1 = parts perturbed by their full tolerance
     load_height: float = 0.9
+    base_z: float = 0.0  # floor height under the pallet (a raised plate > 0, a recess < 0)
 
 
 @dataclass
@@ -92,10 +93,10 @@ def pallet_parts(
             s = s + pallet.worn * rng.uniform(-1, 1, 3) * np.array([tol.block_depth, tol.block_width, 0.0])
             c = c + pallet.worn * rng.uniform(-1, 1, 3) * np.array([tol.position, tol.position, 0.0])
         xy = pallet.pose.transform_points(c[:2])[0]
-        out.append((np.array([xy[0], xy[1], c[2]]), s, part.kind))
+        out.append((np.array([xy[0], xy[1], c[2] + pallet.base_z]), s, part.kind))
     if pallet.loaded:
         h = pallet.load_height
-        c = np.array([prof.depth / 2, 0.0, prof.height + h / 2])
+        c = np.array([prof.depth / 2, 0.0, pallet.base_z + prof.height + h / 2])
         xy = pallet.pose.transform_points(c[:2])[0]
         out.append((np.array([xy[0], xy[1], c[2]]), np.array([prof.depth - 0.02, prof.width - 0.02, h]), "load"))
     return out
