@@ -59,8 +59,10 @@ class Calibration:
             "created": self.created,
             "source": self.source,
             "camera": self.intrinsics.to_dict(),
-            "camera_correction": {"du_frac": float(self.camera_correction[0]),
-                                  "dv_frac": float(self.camera_correction[1])},
+            "camera_correction": {
+                "du_frac": float(self.camera_correction[0]),
+                "dv_frac": float(self.camera_correction[1]),
+            },
             "laser_camera": {
                 "xyzrpy": [float(v) for v in self.laser_T_camera],
                 "covariance": np.asarray(self.laser_T_camera_cov, dtype=float).tolist(),
@@ -103,7 +105,9 @@ def _array(v: Any, shape: tuple[int, ...], name: str, where: str) -> np.ndarray:
 def _cov(v: Any, n: int, name: str, where: str) -> np.ndarray:
     a = _array(v, (n, n), name, where)
     if not np.allclose(a, a.T, atol=1e-12) or np.linalg.eigvalsh(a).min() < -1e-15:
-        raise InputError(f"{where}: field '{name}' must be a symmetric positive semi-definite matrix")
+        raise InputError(
+            f"{where}: field '{name}' must be a symmetric positive semi-definite matrix"
+        )
     return a
 
 
@@ -112,22 +116,32 @@ def calibration_from_dict(d: Any, where: str = "calibration") -> Calibration:
         raise InputError(f"{where}: calibration must be a YAML mapping")
     ver = _get(d, "schema_version", where)
     if ver != SCHEMA_VERSION:
-        raise InputError(f"{where}: schema_version {ver!r} is not supported (expected {SCHEMA_VERSION})")
+        raise InputError(
+            f"{where}: schema_version {ver!r} is not supported (expected {SCHEMA_VERSION})"
+        )
     lc = _get(d, "laser_camera", where)
     vl = _get(d, "vehicle_laser", where)
     corr = d.get("camera_correction", {"du_frac": 0.05, "dv_frac": 0.12})
     return Calibration(
         agv=str(_get(d, "agv", where)),
         intrinsics=intrinsics_from_dict(_get(d, "camera", where), f"{where}: camera"),
-        laser_T_camera=_array(_get(lc, "xyzrpy", f"{where}: laser_camera"), (6,), "laser_camera.xyzrpy", where),
-        laser_T_camera_cov=_cov(_get(lc, "covariance", f"{where}: laser_camera"), 6,
-                                "laser_camera.covariance", where),
-        vehicle_T_laser=_array(_get(vl, "pose", f"{where}: vehicle_laser"), (3,), "vehicle_laser.pose", where),
-        vehicle_T_laser_cov=_cov(_get(vl, "covariance", f"{where}: vehicle_laser"), 3,
-                                 "vehicle_laser.covariance", where),
+        laser_T_camera=_array(
+            _get(lc, "xyzrpy", f"{where}: laser_camera"), (6,), "laser_camera.xyzrpy", where
+        ),
+        laser_T_camera_cov=_cov(
+            _get(lc, "covariance", f"{where}: laser_camera"), 6, "laser_camera.covariance", where
+        ),
+        vehicle_T_laser=_array(
+            _get(vl, "pose", f"{where}: vehicle_laser"), (3,), "vehicle_laser.pose", where
+        ),
+        vehicle_T_laser_cov=_cov(
+            _get(vl, "covariance", f"{where}: vehicle_laser"), 3, "vehicle_laser.covariance", where
+        ),
         laser_height=float(vl.get("z", 0.06)),
-        camera_correction=(float(_get(corr, "du_frac", f"{where}: camera_correction")),
-                           float(_get(corr, "dv_frac", f"{where}: camera_correction"))),
+        camera_correction=(
+            float(_get(corr, "du_frac", f"{where}: camera_correction")),
+            float(_get(corr, "dv_frac", f"{where}: camera_correction")),
+        ),
         laser_model=str(d.get("laser_model", "sick_s3000")),
         pallet_profile=str(d.get("pallet_profile", "epal")),
         fork_profile=str(d.get("fork_profile", "default")),

@@ -62,7 +62,10 @@ class LaserScan:
             "pose": self.pose,
             "start_angle": float(self.start_angle),
             "end_angle": float(self.end_angle),
-            "ranges": [None if not (math.isfinite(r) and r > 0) else round(float(r), 5) for r in self.ranges],
+            "ranges": [
+                None if not (math.isfinite(r) and r > 0) else round(float(r), 5)
+                for r in self.ranges
+            ],
             "intensities": [] if self.intensities is None else [float(v) for v in self.intensities],
             "id": self.id,
             "agv": self.agv,
@@ -116,9 +119,7 @@ def scan_from_dict(d: Any, where: str = "scan") -> LaserScan:
     if not isinstance(inten, list):
         raise InputError(f"{where}: field 'intensities' must be a list")
     if inten and len(inten) != len(raw):
-        raise InputError(
-            f"{where}: intensities has {len(inten)} values but ranges has {len(raw)}"
-        )
+        raise InputError(f"{where}: intensities has {len(inten)} values but ranges has {len(raw)}")
     try:
         intens = np.asarray(inten, dtype=float) if inten else None
     except (TypeError, ValueError) as exc:
@@ -140,7 +141,9 @@ def _loads(text: str, where: str) -> Any:
     try:
         return json.loads(text, parse_constant=lambda c: float(c))
     except json.JSONDecodeError as exc:
-        raise InputError(f"{where}: invalid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from exc
+        raise InputError(
+            f"{where}: invalid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})"
+        ) from exc
 
 
 def read_scan(path: str | Path) -> LaserScan:
@@ -224,7 +227,11 @@ class CameraIntrinsics:
             },
         }
         if self.K_std is not None:
-            d["camera_matrix_std"] = {"rows": 3, "cols": 3, "data": [float(v) for v in self.K_std.ravel()]}
+            d["camera_matrix_std"] = {
+                "rows": 3,
+                "cols": 3,
+                "data": [float(v) for v in self.K_std.ravel()],
+            }
         if self.D_std is not None:
             d["distortion_coefficients_std"] = {
                 "rows": 1,
@@ -247,7 +254,9 @@ def _matrix(d: dict, key: str, rows: int | None, cols: int | None, where: str) -
     except (TypeError, ValueError) as exc:
         raise InputError(f"{where}: field '{key}' rows/cols must be integers") from exc
     if (rows and r != rows) or (cols and c != cols) or len(data) != r * c:
-        raise InputError(f"{where}: field '{key}' must be {rows or r}x{cols or c} with {r * c} values")
+        raise InputError(
+            f"{where}: field '{key}' must be {rows or r}x{cols or c} with {r * c} values"
+        )
     arr = np.asarray([_finite_number(v, key, where) for v in data]).reshape(r, c)
     return arr
 
@@ -271,8 +280,14 @@ def intrinsics_from_dict(d: Any, where: str = "camera_info") -> CameraIntrinsics
         else None
     )
     return CameraIntrinsics(
-        width=w, height=h, K=K, D=D, distortion_model=model,
-        camera_name=str(d.get("camera_name", "camera")), K_std=K_std, D_std=D_std,
+        width=w,
+        height=h,
+        K=K,
+        D=D,
+        distortion_model=model,
+        camera_name=str(d.get("camera_name", "camera")),
+        K_std=K_std,
+        D_std=D_std,
     )
 
 

@@ -67,7 +67,9 @@ class Pose2:
 
     def inverse(self) -> Pose2:
         c, s = np.cos(self.theta), np.sin(self.theta)
-        return Pose2(-c * self.x - s * self.y, s * self.x - c * self.y, float(wrap_angle(-self.theta)))
+        return Pose2(
+            -c * self.x - s * self.y, s * self.x - c * self.y, float(wrap_angle(-self.theta))
+        )
 
     def transform_points(self, pts: ArrayLike) -> Array:
         """Map (N, 2) points from the child frame to the parent frame."""
@@ -214,7 +216,9 @@ class Pose3:
 
     def to_pose2(self) -> Pose2:
         """Project onto the floor plane (x, y, yaw)."""
-        return Pose2(float(self.t[0]), float(self.t[1]), float(np.arctan2(self.R[1, 0], self.R[0, 0])))
+        return Pose2(
+            float(self.t[0]), float(self.t[1]), float(np.arctan2(self.R[1, 0], self.R[0, 0]))
+        )
 
 
 @dataclass(frozen=True)

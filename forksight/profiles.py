@@ -112,7 +112,9 @@ class PalletProfile:
         n = self.top_deck_boards
         board_w = min(0.145, self.width / (1.6 * n))
         for yc in np.linspace(-self.width / 2 + board_w / 2, self.width / 2 - board_w / 2, n):
-            parts.append(Cuboid((self.depth / 2, float(yc), z + ht / 2), (self.depth, board_w, ht), "deck"))
+            parts.append(
+                Cuboid((self.depth / 2, float(yc), z + ht / 2), (self.depth, board_w, ht), "deck")
+            )
         return parts
 
 
@@ -154,7 +156,9 @@ def _build(cls, name: str, raw: dict, source: str):
     if cls is PalletProfile:
         kwargs["tolerance"] = Tolerance(**raw.get("tolerance", {}))
         n = len(kwargs["column_centers_y"])
-        if len(kwargs["column_widths"]) != n or len(kwargs["row_depths"]) != len(kwargs["row_centers_x"]):
+        if len(kwargs["column_widths"]) != n or len(kwargs["row_depths"]) != len(
+            kwargs["row_centers_x"]
+        ):
             raise InputError(f"{source}: profile '{name}': column/row lists differ in length")
     return cls(name=name, **kwargs)
 

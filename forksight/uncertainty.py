@@ -140,7 +140,9 @@ def nees_band(n: int, dof: int, p: float = 0.95) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
-def nees_consistent(errors: ArrayLike, covs: ArrayLike, p: float = 0.95) -> tuple[bool, float, tuple[float, float]]:
+def nees_consistent(
+    errors: ArrayLike, covs: ArrayLike, p: float = 0.95
+) -> tuple[bool, float, tuple[float, float]]:
     """Mean NEES and whether it lies in its χ² band: the covariance-honesty check."""
     e = np.atleast_2d(np.asarray(errors, dtype=float))
     vals = nees(e, covs)
@@ -182,4 +184,6 @@ def is_covariance(C: ArrayLike, tol: float = 1e-12) -> bool:
         return False
     if not np.allclose(C, C.T, atol=tol * max(1.0, float(np.abs(C).max()))):
         return False
-    return bool(np.linalg.eigvalsh(0.5 * (C + C.T)).min() >= -tol * max(1.0, float(np.abs(C).max())))
+    return bool(
+        np.linalg.eigvalsh(0.5 * (C + C.T)).min() >= -tol * max(1.0, float(np.abs(C).max()))
+    )

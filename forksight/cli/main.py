@@ -11,6 +11,11 @@ import sys
 
 import typer
 
+try:  # typer ≥ 0.29 vendors click; older versions use click itself
+    from typer._click.exceptions import ClickException
+except ImportError:  # pragma: no cover
+    from click import ClickException
+
 from forksight.errors import InputError
 
 root = typer.Typer(
@@ -69,13 +74,27 @@ def _build() -> typer.Typer:
 def main(argv: list[str] | None = None) -> None:
     app = _build()
     try:
-        app(args=argv, prog_name="forksight", standalone_mode=True)
+        rv = app(args=argv, prog_name="forksight", standalone_mode=False)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except ClickException as exc:
+        ctx = getattr(exc, "ctx", None)
+        if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:
+            print(ctx.get_help())
+            sys.exit(0)
+        # Usage errors: one line, like every other bad input (exit 2).
+        print(f"forksight: error: {exc.format_message()}", file=sys.stderr)
+        sys.exit(exc.exit_code)
+    except typer.Abort:
+        print("forksight: interrupted", file=sys.stderr)
+        sys.exit(130)
     except InputError as exc:
         print(f"forksight: error: {exc}", file=sys.stderr)
         sys.exit(2)
     except KeyboardInterrupt:
         print("forksight: interrupted", file=sys.stderr)
         sys.exit(130)
+    sys.exit(rv if isinstance(rv, int) else 0)
 
 
 if __name__ == "__main__":

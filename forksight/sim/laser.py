@@ -70,7 +70,9 @@ def laser_model(name: str) -> LaserModel:
     return LASER_MODELS[name]
 
 
-def ray_cast(scene: Scene, origins: np.ndarray, dirs: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
+def ray_cast(
+    scene: Scene, origins: np.ndarray, dirs: np.ndarray, max_range: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Distance to the first hit of each ray (NaN = none) and the index of the box hit
     (−1 = floor or none). ``origins``/``dirs`` are (M, 3) in world coordinates; the floor is
     the plane z = 0. Slab test in every box's own frame, all rays × all boxes at once."""
@@ -94,8 +96,12 @@ def ray_cast(scene: Scene, origins: np.ndarray, dirs: np.ndarray, max_range: flo
             for o, d, h in ((ox, dx, half[..., 0]), (oy, dy, half[..., 1]), (oz, dz, half[..., 2])):
                 t1 = (-h - o) / d
                 t2 = (h - o) / d
-                lo = np.where(np.abs(d) < 1e-12, np.where(np.abs(o) <= h, -np.inf, np.inf), np.minimum(t1, t2))
-                hi = np.where(np.abs(d) < 1e-12, np.where(np.abs(o) <= h, np.inf, -np.inf), np.maximum(t1, t2))
+                lo = np.where(
+                    np.abs(d) < 1e-12, np.where(np.abs(o) <= h, -np.inf, np.inf), np.minimum(t1, t2)
+                )
+                hi = np.where(
+                    np.abs(d) < 1e-12, np.where(np.abs(o) <= h, np.inf, -np.inf), np.maximum(t1, t2)
+                )
                 tmin = np.maximum(tmin, lo)
                 tmax = np.minimum(tmax, hi)
         hit = (tmax >= tmin) & (tmax > 1e-6)
@@ -171,8 +177,12 @@ def simulate_scan(
         out = np.round(out / model.range_quantum) * model.range_quantum
     out[~np.isfinite(out) | (out <= 0) | (out > model.max_range)] = np.nan
     scan = LaserScan(
-        ranges=out, start_angle=model.start_angle, end_angle=model.end_angle,
-        t_ns=int(t_ns), frame_id="laser", agv=agv,
+        ranges=out,
+        start_angle=model.start_angle,
+        end_angle=model.end_angle,
+        t_ns=int(t_ns),
+        frame_id="laser",
+        agv=agv,
     )
     if return_truth:
         return scan, hit_idx.reshape(n, k)[:, 0]

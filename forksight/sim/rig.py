@@ -20,7 +20,10 @@ def default_intrinsics() -> CameraIntrinsics:
     K = np.array([[1364.86, 0.0, 511.5], [0.0, 1359.88, 383.5], [0.0, 0.0, 1.0]])
     D = np.array([-0.10569, 0.079738, -0.00223, 6.26e-05, 0.0])
     return CameraIntrinsics(
-        width=1024, height=768, K=K, D=D,
+        width=1024,
+        height=768,
+        K=K,
+        D=D,
         K_std=np.array([[1.5, 0.0, 1.2], [0.0, 1.5, 1.2], [0.0, 0.0, 0.0]]),
         D_std=np.array([0.004, 0.01, 0.0004, 0.0004, 0.0]),
     )

@@ -90,13 +90,23 @@ def pallet_parts(
         c = np.asarray(part.center, dtype=float)
         s = np.asarray(part.size, dtype=float)
         if pallet.worn > 0 and rng is not None and part.kind == "block":
-            s = s + pallet.worn * rng.uniform(-1, 1, 3) * np.array([tol.block_depth, tol.block_width, 0.0])
-            c = c + pallet.worn * rng.uniform(-1, 1, 3) * np.array([tol.position, tol.position, 0.0])
+            s = s + pallet.worn * rng.uniform(-1, 1, 3) * np.array(
+                [tol.block_depth, tol.block_width, 0.0]
+            )
+            c = c + pallet.worn * rng.uniform(-1, 1, 3) * np.array(
+                [tol.position, tol.position, 0.0]
+            )
         xy = pallet.pose.transform_points(c[:2])[0]
         out.append((np.array([xy[0], xy[1], c[2] + pallet.base_z]), s, part.kind))
     if pallet.loaded:
         h = pallet.load_height
         c = np.array([prof.depth / 2, 0.0, pallet.base_z + prof.height + h / 2])
         xy = pallet.pose.transform_points(c[:2])[0]
-        out.append((np.array([xy[0], xy[1], c[2]]), np.array([prof.depth - 0.02, prof.width - 0.02, h]), "load"))
+        out.append(
+            (
+                np.array([xy[0], xy[1], c[2]]),
+                np.array([prof.depth - 0.02, prof.width - 0.02, h]),
+                "load",
+            )
+        )
     return out
