@@ -1,0 +1,78 @@
+"""Single-scan laser identification time: one 761-beam SICK S3000 scan with one worn
+pallet and warehouse clutter (wall, shelf legs, box row, fence posts), one thread.
+
+Run:  OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 \\
+      .venv/bin/python benchmarks/laser_identify.py [--n 300] [--json out.json]
+
+Reports wall-clock and process-CPU median / p99 per identification (the machine may be
+shared: CPU time is the better estimate of the cost), and the ratio to the 40 ms period
+of a modern safety scanner (nanoScan3) and the 120 ms of the thesis's S3000. Scans are
+simulated beforehand; only `identify` is timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import numpy as np  # noqa: E402
+
+from forksight.geometry import Pose2  # noqa: E402
+from forksight.profiles import pallet_profile  # noqa: E402
+from services.laser.config import LaserConfig  # noqa: E402
+from services.laser.identifier import identify  # noqa: E402
+from services.laser.qualify import CampaignConfig, Simulator, pallet_scene  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    rng = np.random.default_rng(a.seed)
+    sim = Simulator(CampaignConfig())
+    prof = pallet_profile("epal")
+    cfg = LaserConfig()
+    scans, truths = [], []
+    for _ in range(a.n):
+        lp = Pose2(-rng.uniform(1.5, 3.5), rng.uniform(-0.6, 0.6),
+                   math.radians(rng.uniform(-30, 30)))
+        s, t = sim.scans(pallet_scene(rng, 1.0), lp, 1, rng)
+        scans.append(s)
+        truths.append(t[0])
+    assert scans[0][0].ranges.size == 761
+    for s in scans[:10]:  # warm-up (imports, caches)
+        identify(s, prof, cfg)
+    wall, cpu, found = [], [], 0
+    for s in scans:
+        t0, c0 = time.perf_counter(), time.process_time()
+        ids = identify(s, prof, cfg)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+        found += bool(ids)
+    w, c = np.array(wall) * 1e3, np.array(cpu) * 1e3
+    out = {
+        "n": a.n, "beams": 761, "identified": found,
+        "wall_ms": {"median": float(np.median(w)), "p99": float(np.percentile(w, 99))},
+        "cpu_ms": {"median": float(np.median(c)), "p99": float(np.percentile(c, 99))},
+        "load_average": os.getloadavg(),
+    }
+    out["ratio_to_40ms_period"] = {"median_cpu": out["cpu_ms"]["median"] / 40.0,
+                                   "p99_cpu": out["cpu_ms"]["p99"] / 40.0,
+                                   "median_wall": out["wall_ms"]["median"] / 40.0}
+    out["ratio_to_120ms_s3000"] = out["cpu_ms"]["median"] / 120.0
+    print(json.dumps(out, indent=1))
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(out, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+# Simulated AGV camera (forksight.sim.rig.default_intrinsics) + pallet detector settings.
+# pallet_detector: roi [v0, v1] rows (null = full frame), image_scale 0.5–1.0 (thesis),
+# rejection thresholds (thesis §3.2.3.1); threshold / correction (eq. 5.10) / cov_scale
+# default to the values fitted with the model (see docs/qualification/camera_training.md).
+image_width: 1024
+image_height: 768
+camera_name: camera
+camera_matrix:
+  rows: 3
+  cols: 3
+  data:
+  - 1364.86
+  - 0.0
+  - 511.5
+  - 0.0
+  - 1359.88
+  - 383.5
+  - 0.0
+  - 0.0
+  - 1.0
+distortion_model: plumb_bob
+distortion_coefficients:
+  rows: 1
+  cols: 5
+  data:
+  - -0.10569
+  - 0.079738
+  - -0.00223
+  - 6.26e-05
+  - 0.0
+camera_matrix_std:
+  rows: 3
+  cols: 3
+  data:
+  - 1.5
+  - 0.0
+  - 1.2
+  - 0.0
+  - 1.5
+  - 1.2
+  - 0.0
+  - 0.0
+  - 0.0
+distortion_coefficients_std:
+  rows: 1
+  cols: 5
+  data:
+  - 0.004
+  - 0.01
+  - 0.0004
+  - 0.0004
+  - 0.0
+pallet_detector:
+  model: models/pallet_hog.npz
+  roi: null
+  image_scale: 1.0
+  max_shift: 0.2
+  max_ellipse: 0.5
+  nms_overlap: 0.5

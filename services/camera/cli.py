@@ -1,0 +1,152 @@
+"""CLI: `forksight identify camera`, `forksight train camera`, `forksight eval camera`."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import typer
+import yaml
+
+from forksight.errors import InputError
+
+DEFAULT_CAMERA_YAML = Path(__file__).resolve().parent / "camera.yaml"
+
+
+def load_camera_config(path: str | Path) -> tuple[Any, Any]:
+    """Camera YAML = ROS camera_info + optional ``pallet_detector`` section."""
+    from forksight.formats import intrinsics_from_dict
+    from services.camera.identifier import DetectorConfig
+
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror})") from exc
+    except yaml.YAMLError as exc:
+        raise InputError(f"{p}: invalid YAML ({exc})") from exc
+    if not isinstance(data, dict):
+        raise InputError(f"{p}: camera file must be a YAML mapping")
+    det = data.pop("pallet_detector", None)
+    if det is not None and not isinstance(det, dict):
+        raise InputError(f"{p}: pallet_detector must be a mapping")
+    intr = intrinsics_from_dict(data, str(p))
+    cfg = DetectorConfig.from_dict(det, f"{p}: pallet_detector")
+    if det and "model" in det and not Path(cfg.model).is_absolute():
+        cfg.model = str((p.parent / cfg.model).resolve())
+    return intr, cfg
+
+
+def identify_camera(
+    image: Path = typer.Argument(..., help="PNG/JPEG image (BGR)."),
+    camera: Path = typer.Option(DEFAULT_CAMERA_YAML, "--camera", help="Camera YAML."),
+    draw: Path | None = typer.Option(None, "--draw", help="Write boxes and 95 % ellipses."),
+    model: Path | None = typer.Option(None, "--model", help="Override the model file."),
+) -> None:
+    """Find pallets in one image: bbox, peak, 2×2 covariance (px²), score, accepted."""
+    from forksight.formats import read_image, write_image
+    from services.camera.identifier import CameraIdentifier, draw_identifications
+
+    intr, cfg = load_camera_config(camera)
+    img = read_image(image, expect=(intr.width, intr.height))
+    idf = CameraIdentifier.load(model, cfg)
+    idents = idf.identify(img, image_id=image.name)
+    if draw is not None:
+        write_image(draw_identifications(img, idents), draw)
+    keys = ("bbox", "peak", "covariance", "score", "accepted", "reason")
+    out = {"image": str(image),
+           "identifications": [{k: getattr(d, k) for k in keys} for d in idents]}
+    sys.stdout.write(json.dumps(out, indent=2) + "\n")
+
+
+def train_camera(
+    seed: int = typer.Option(0, "--seed", help="Training seed (selects the seed block)."),
+    out: Path = typer.Option(Path(__file__).resolve().parent / "models" / "pallet_hog.npz",
+                             "--out", help="Model file to write."),
+    report: Path | None = typer.Option(None, "--report", help="Write the training report (md)."),
+    pos_images: int = typer.Option(300, "--pos-images"),
+    neg_images: int = typer.Option(150, "--neg-images"),
+    control_images: int = typer.Option(120, "--control-images"),
+    control_neg_images: int = typer.Option(60, "--control-neg-images"),
+    rounds: int = typer.Option(2, "--rounds", help="Hard-negative mining rounds."),
+    cache: Path | None = typer.Option(None, "--cache", help="Cache rendered images here."),
+) -> None:
+    """Train the HOG root filter on simulated images and fit its calibration."""
+    import time
+
+    from rich.console import Console
+
+    from services.camera import train as T
+
+    if min(pos_images, neg_images, control_images, control_neg_images) < 1 or rounds < 0:
+        raise InputError("image counts must be ≥ 1 and --rounds ≥ 0")
+    if not 0 <= seed < 9:
+        raise InputError(f"--seed {seed}: training seeds are 0–8 (each selects a seed block)")
+    con = Console(stderr=True)
+    cfg = T.TrainConfig(seed=seed, n_pos_images=pos_images, n_neg_images=neg_images,
+                        n_control_images=control_images, n_control_neg_images=control_neg_images,
+                        mining_rounds=rounds)
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    renderer = T.cached(T.sim_renderer(cfg.distance, cfg.yaw_deg),
+                        str(cache) if cache is not None else None)
+    filt, info = T.train_filter(renderer, cfg, log=con.print)
+    cal = T.calibrate(filt, renderer, cfg, log=con.print)
+    filt.meta = {**cal, "training": {**info, "seconds_total": time.perf_counter() - t0,
+                                     "cpu_seconds_total": time.process_time() - c0,
+                                     "config": {k: (list(v) if isinstance(v, tuple) else v)
+                                                for k, v in cfg.__dict__.items()}}}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    filt.save(out)
+    if report is not None:
+        report.write_text(T.training_report(filt.meta))
+    sys.stdout.write(json.dumps(filt.meta, indent=2) + "\n")
+
+
+def eval_camera(
+    seed: int = typer.Option(900_000, "--seed", help="Held-out seed (≥ 500000)."),
+    json_out: Path | None = typer.Option(None, "--json", help="Write the results JSON."),
+    markdown: Path | None = typer.Option(None, "--markdown", help="Write the results table."),
+    positives: int = typer.Option(300, "--positives", help="Pallet images."),
+    negatives: int = typer.Option(1000, "--negatives", help="Clutter images without pallets."),
+    draw_dir: Path | None = typer.Option(None, "--draw-dir", help="Write example drawings."),
+    camera: Path = typer.Option(DEFAULT_CAMERA_YAML, "--camera", help="Camera YAML."),
+    model: Path | None = typer.Option(None, "--model"),
+) -> None:
+    """Evaluate on fresh held-out simulated images and time against OpenCV's HOG."""
+    from rich.console import Console
+
+    from services.camera.evaluate import EvalConfig, evaluate, markdown_table
+    from services.camera.identifier import CameraIdentifier
+    from services.camera.train import EVAL_SEED_MIN
+
+    if positives < 1 or negatives < 0:
+        raise InputError("--positives must be ≥ 1 and --negatives ≥ 0")
+    if seed < EVAL_SEED_MIN:
+        raise InputError(f"--seed {seed}: evaluation seeds must be ≥ {EVAL_SEED_MIN} "
+                         "(lower seeds are used for training and control images)")
+    con = Console(stderr=True)
+    _, cfg = load_camera_config(camera)
+    cfg.roi = None  # evaluation runs on full frames; the ROI is timed separately
+    idf = CameraIdentifier.load(model, cfg)
+    def checkpoint(partial: dict[str, Any]) -> None:  # long runs: keep partial results
+        if json_out is not None:
+            json_out.write_text(json.dumps({**partial, "partial": True}, indent=2) + "\n")
+
+    res = evaluate(idf, EvalConfig(seed=seed, positives=positives, negatives=negatives),
+                   log=con.print, draw_dir=draw_dir, checkpoint=checkpoint)
+    table = markdown_table(res)
+    con.print(table)
+    if json_out is not None:
+        json_out.write_text(json.dumps(res, indent=2) + "\n")
+    if markdown is not None:
+        markdown.write_text(table)
+    sys.stdout.write(json.dumps({k: v for k, v in res.items() if k != "misses"}, indent=2) + "\n")
+
+
+def register(groups: dict[str, typer.Typer], root: typer.Typer) -> None:
+    groups["identify"].command("camera")(identify_camera)
+    groups["train"].command("camera")(train_camera)
+    groups["eval"].command("camera")(eval_camera)

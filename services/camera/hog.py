@@ -1,0 +1,187 @@
+"""Dense HOG feature pyramid (Felzenszwalb et al. 2010, 31-dim cells), thesis §3.2.3.
+
+Vectorised with OpenCV/numpy primitives only (cv2.Sobel, cv2.cartToPolar, np.bincount):
+no per-window or per-cell Python loops, so one 1024×768 pyramid costs tens of ms.
+``cv2.HOGDescriptor`` is deliberately NOT used here (it is only the benchmark baseline).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+N_SIGNED = 18
+N_FEAT = 31  # 18 signed + 9 unsigned + 4 texture (Felzenszwalb's reduced HOG)
+_CELL_INDEX_CACHE: dict[tuple[int, int, int], np.ndarray] = {}
+
+
+def _cell_index(h: int, w: int, cell: int) -> np.ndarray:
+    """Flat (cell × 19) histogram index of every pixel, cached per level shape."""
+    key = (h, w, cell)
+    idx = _CELL_INDEX_CACHE.get(key)
+    if idx is None:
+        wc = w // cell
+        rows = (np.arange(h) // cell)[:, None] * wc
+        cols = (np.arange(w) // cell)[None, :]
+        idx = ((rows + cols) * (N_SIGNED + 1)).astype(np.int32).ravel()
+        if len(_CELL_INDEX_CACHE) > 256:
+            _CELL_INDEX_CACHE.clear()
+        _CELL_INDEX_CACHE[key] = idx
+    return idx
+
+
+def cell_histograms(gray: np.ndarray, cell: int = 8) -> np.ndarray:
+    """(Hc, Wc, 18) gradient-magnitude histograms over signed orientation, soft-binned
+    between the two nearest orientations (hard spatial binning into cells)."""
+    h = (gray.shape[0] // cell) * cell
+    w = (gray.shape[1] // cell) * cell
+    g = np.ascontiguousarray(gray[:h, :w], dtype=np.float32)
+    dx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=1)  # [-1 0 1], as Felzenszwalb
+    dy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=1)
+    mag, ang = cv2.cartToPolar(dx, dy)  # ang in [0, 2π)
+    b = ang.reshape(-1)
+    b *= np.float32(N_SIGNED / (2 * np.pi))
+    b0 = b.astype(np.int32)  # floor (b ≥ 0); b0 + 1 may be 18 → folded onto bin 0 below
+    frac = b - b0.astype(np.float32)
+    m = mag.reshape(-1)
+    w1 = frac * m
+    base = _cell_index(h, w, cell) + b0
+    nb = N_SIGNED + 1
+    n = (h // cell) * (w // cell) * nb
+    hist = np.bincount(base, weights=m - w1, minlength=n)
+    hist[1:] += np.bincount(base, weights=w1, minlength=n)[:-1]
+    hist = hist.reshape(h // cell, w // cell, nb)
+    hist[:, :, 0] += hist[:, :, N_SIGNED]
+    return hist[:, :, :N_SIGNED].astype(np.float32)
+
+
+def felzenszwalb_features(hist: np.ndarray) -> np.ndarray:
+    """31-dim normalised features for the interior cells, shape (Hc-2, Wc-2, 31).
+
+    Each cell is normalised by the energy of the four 2×2 cell blocks that contain it,
+    truncated at 0.2, then projected to 18 signed + 9 unsigned orientation sums and
+    4 texture (per-normaliser) sums — Felzenszwalb et al. 2010 §6.
+    """
+    hc, wc, _ = hist.shape
+    if hc < 3 or wc < 3:
+        return np.zeros((max(hc - 2, 0), max(wc - 2, 0), N_FEAT), np.float32)
+    unsigned = hist[:, :, :9] + hist[:, :, 9:]
+    energy = np.einsum("ijk,ijk->ij", unsigned, unsigned)
+    # Energy of each 2×2 block whose top-left cell is (i, j).
+    blk = energy[:-1, :-1] + energy[1:, :-1] + energy[:-1, 1:] + energy[1:, 1:]
+    inv = 1.0 / np.sqrt(blk + 1e-4)
+    # For interior cell (i, j) the four blocks have top-left (i-1|i, j-1|j).
+    norms = [inv[:-1, :-1], inv[:-1, 1:], inv[1:, :-1], inv[1:, 1:]]
+    hs = np.ascontiguousarray(hist[1:-1, 1:-1])
+    hu = np.ascontiguousarray(unsigned[1:-1, 1:-1])
+    out = np.empty((hc - 2, wc - 2, N_FEAT), np.float32)
+    sig = np.zeros_like(hs)
+    uns = np.zeros_like(hu)
+    ts = np.empty_like(hs)
+    tu = np.empty_like(hu)
+    for k, nk in enumerate(norms):
+        n3 = nk[:, :, None].astype(np.float32)
+        np.multiply(hs, n3, out=ts)
+        np.minimum(ts, np.float32(0.2), out=ts)
+        sig += ts
+        np.multiply(hu, n3, out=tu)
+        np.minimum(tu, np.float32(0.2), out=tu)
+        uns += tu
+        out[:, :, 27 + k] = ts.sum(axis=2) * np.float32(0.2357)
+    out[:, :, :18] = sig * np.float32(0.5)
+    out[:, :, 18:27] = uns * np.float32(0.5)
+    return out
+
+
+def hog_features(gray: np.ndarray, cell: int = 8) -> np.ndarray:
+    """Feature map of one image; feature cell (i, j) covers pixels
+    [(i+1)·cell, (i+2)·cell) × [(j+1)·cell, (j+2)·cell) (one border cell is consumed)."""
+    return felzenszwalb_features(cell_histograms(gray, cell))
+
+
+@dataclass
+class Level:
+    scale: float  # level pixels = image pixels × scale
+    features: np.ndarray  # (h, w, 31); feature cell (i, j) starts at level pixel 8·(i+1)
+    exact: bool = True  # False when resampled from the octave above (fast pyramid)
+
+
+def pyramid_scales(
+    image_shape: tuple[int, int], min_scale: float, max_scale: float, per_octave: int,
+    min_cells: tuple[int, int], cell: int = 8,
+) -> list[float]:
+    """Scales max_scale·2^(−k/per_octave) down to min_scale, stopping when a level can no
+    longer hold ``min_cells`` (rows, cols) feature cells (the filter size)."""
+    h, w = image_shape
+    out = []
+    for k in range(10 * per_octave):
+        s = max_scale * 2.0 ** (-k / per_octave)
+        if s < min_scale * (1 - 1e-9):
+            break
+        if int(h * s) // cell - 2 < min_cells[0] or int(w * s) // cell - 2 < min_cells[1]:
+            break
+        out.append(s)
+    return out
+
+
+def _resize(img: np.ndarray, s: float) -> np.ndarray:
+    h, w = img.shape[:2]
+    size = (max(int(round(w * s)), 1), max(int(round(h * s)), 1))
+    interp = cv2.INTER_AREA if s < 1.0 else cv2.INTER_CUBIC
+    return cv2.resize(img, size, interpolation=interp)
+
+
+def _split4(a: np.ndarray) -> list[np.ndarray]:
+    """Contiguous ≤4-channel slices (cv2's INTER_AREA takes at most 4 channels)."""
+    return [np.ascontiguousarray(a[:, :, c:c + 4]) for c in range(0, a.shape[2], 4)]
+
+
+def _resize_channels(parts: list[np.ndarray], w: int, h: int, gain: float) -> np.ndarray:
+    """Area-resample a split (H, W, C) map to (h, w, C), times ``gain``."""
+    c_total = sum(p.shape[2] for p in parts)
+    out = np.empty((h, w, c_total), np.float32)
+    c = 0
+    for p in parts:
+        r = cv2.resize(p, (w, h), interpolation=cv2.INTER_AREA).reshape(h, w, -1)
+        out[:, :, c:c + p.shape[2]] = r
+        c += p.shape[2]
+    if gain != 1.0:
+        out *= np.float32(gain)
+    return out
+
+
+def feature_pyramid(
+    gray: np.ndarray, scales: list[float], cell: int = 8, per_octave: int = 10, fast: bool = True
+) -> list[Level]:
+    """HOG features at every scale.
+
+    ``fast``: gradient histograms are computed exactly only once per octave (the first
+    scale, then every ``per_octave`` levels); the levels in between area-resample the
+    octave's cell histograms (Dollár et al., "Fast Feature Pyramids", PAMI 2014), scaled by
+    the pixel-count ratio 1/r². Block normalisation removes any remaining power-law
+    magnitude factor. This cuts the pixels processed from ~3.9× to ~1.33× the image.
+    """
+    levels = []
+    parts: list[np.ndarray] | None = None
+    s_oct = 1.0
+    for k, s in enumerate(scales):
+        if not fast or k % per_octave == 0 or parts is None:
+            img = gray if abs(s - 1.0) < 1e-9 else _resize(gray, s)
+            hist = cell_histograms(img, cell)
+            parts, s_oct = _split4(hist), s
+            levels.append(Level(s, felzenszwalb_features(hist), True))
+        else:
+            r = s / s_oct
+            hh = int(gray.shape[0] * s) // cell
+            ww = int(gray.shape[1] * s) // cell
+            hist = _resize_channels(parts, ww, hh, 1.0 / r**2)
+            levels.append(Level(s, felzenszwalb_features(hist), False))
+    return levels
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 2:
+        return image.astype(np.float32)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)

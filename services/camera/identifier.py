@@ -1,0 +1,255 @@
+"""Camera pallet identifier: HOG pyramid → root-filter scores → NMS → per-detection score
+map fusion (eq. 3.1–3.3) → false-positive test → pre-fusion correction (eq. 5.10).
+
+Output per detection: bbox, peak pixel, 2×2 covariance (pixels²), score, accepted, reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from forksight.errors import InputError
+from forksight.messages import CameraIdentification
+from services.camera.correction import PeakCorrection
+from services.camera.hog import feature_pyramid, pyramid_scales, to_gray
+from services.camera.model import RootFilter, score_map
+from services.camera.scoremap import (
+    Detection,
+    check_detection,
+    fuse_maps,
+    level_submap,
+    map_gaussian,
+    nms,
+)
+
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "pallet_hog.npz"
+
+
+@dataclass
+class DetectorConfig:
+    """Camera-specific settings (the ``pallet_detector`` section of the camera YAML).
+    None means "use the value fitted with the model"."""
+
+    model: str = str(DEFAULT_MODEL)
+    roi: tuple[int, int] | None = None  # image rows [v0, v1) where floor pallets appear
+    image_scale: float = 1.0  # thesis: 0.5–1.0; the top pyramid level
+    min_scale: float = 0.15
+    per_octave: int = 10  # Felzenszwalb's default interval
+    threshold: float | None = None
+    nms_overlap: float = 0.5
+    max_shift: float = 0.2  # thesis: peak within 20 % of the box from its centre
+    max_ellipse: float = 0.5  # thesis: ellipse within 50 % of the box
+    ellipse_p: float = 0.95
+    fusion_octaves: float = 0.5  # levels within ± this many octaves of the detection
+    level_margin: float = 1.0  # a level "identifies" the object when its score in the box
+    # reaches threshold − margin (the SVM margin: Felzenszwalb's detections are kept down
+    # to score −1 on the margin scale)
+    max_detections: int = 10
+    correction: dict[str, float] | None = None  # eq. 5.10 {k_w, k_h}
+    cov_scale: tuple[float, float] | None = None  # eq. 3.3 σ → honest σ (fitted)
+    cov_floor_px: float | None = None
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None, where: str = "pallet_detector") -> DetectorConfig:
+        d = dict(d or {})
+        names = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            raise InputError(f"{where}: unknown key(s) {', '.join(bad)}; "
+                             f"allowed: {', '.join(sorted(names))}")
+        cfg = cls(**d)
+        if cfg.roi is not None:
+            r = cfg.roi
+            if (not isinstance(r, list | tuple) or len(r) != 2
+                    or not all(isinstance(v, int) for v in r) or r[0] < 0 or r[1] <= r[0]):
+                raise InputError(f"{where}.roi: must be [v0, v1] integer rows with v0 < v1")
+            cfg.roi = (int(r[0]), int(r[1]))
+        if not 0.1 <= float(cfg.image_scale) <= 2.0:
+            raise InputError(f"{where}.image_scale: {cfg.image_scale} outside 0.1–2.0")
+        if cfg.cov_scale is not None:
+            cfg.cov_scale = (float(cfg.cov_scale[0]), float(cfg.cov_scale[1]))
+        return cfg
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class CameraIdentifier:
+    filt: RootFilter
+    config: DetectorConfig = field(default_factory=DetectorConfig)
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, config: DetectorConfig | None = None
+             ) -> CameraIdentifier:
+        cfg = config or DetectorConfig()
+        p = Path(path) if path is not None else Path(cfg.model)
+        if not p.is_file():
+            raise InputError(f"{p}: no such camera model file")
+        try:
+            filt = RootFilter.load(p)
+        except (OSError, KeyError, ValueError) as exc:
+            raise InputError(f"{p}: not a camera model ({exc})") from exc
+        return cls(filt, cfg)
+
+    # -- fitted parameters (config overrides model meta) --------------------------------
+    @property
+    def threshold(self) -> float:
+        t = self.config.threshold
+        return float(t if t is not None else self.filt.meta.get("threshold", 0.0))
+
+    @property
+    def correction(self) -> PeakCorrection:
+        c = self.config.correction or self.filt.meta.get("correction") or {}
+        return PeakCorrection(float(c.get("k_w", 0.0)), float(c.get("k_h", 0.0)))
+
+    @property
+    def cov_scale(self) -> tuple[float, float]:
+        c = self.config.cov_scale or self.filt.meta.get("cov_scale") or (1.0, 1.0)
+        return float(c[0]), float(c[1])
+
+    @property
+    def cov_floor(self) -> float:
+        f = self.config.cov_floor_px
+        return float(f if f is not None else self.filt.meta.get("cov_floor_px", 0.0))
+
+    # -- pipeline ------------------------------------------------------------------------
+    def score_pyramid(self, gray: np.ndarray) -> tuple[list[float], list[np.ndarray]]:
+        cfg = self.config
+        fh, fw = self.filt.shape
+        scales = pyramid_scales(gray.shape[:2], cfg.min_scale, cfg.image_scale, cfg.per_octave,
+                                (fh, fw), self.filt.cell)
+        levels = feature_pyramid(gray, scales, self.filt.cell, cfg.per_octave)
+        py, px = self.pad
+        # Zero-feature padding (Felzenszwalb pads the pyramid too): every object centre
+        # inside the image gets a score, so a box near the border is not fused with
+        # made-up values; zero HOG features = a flat, gradient-free surround.
+        maps = [score_map(np.pad(lv.features, ((py, py), (px, px), (0, 0))),
+                          self.filt.weights, self.filt.bias) for lv in levels]
+        return scales, maps
+
+    @property
+    def pad(self) -> tuple[int, int]:
+        fh, fw = self.filt.shape
+        return fh // 2 + 1, fw // 2 + 1
+
+    def raw_detections(self, scales: list[float], maps: list[np.ndarray],
+                       threshold: float | None = None) -> list[Detection]:
+        """Local maxima (3×3) above threshold at every level, as image-pixel boxes."""
+        thr = self.threshold if threshold is None else threshold
+        top, left, bottom, right = self.filt.object_cells
+        c = self.filt.cell
+        py, px = self.pad
+        dets: list[Detection] = []
+        kernel = np.ones((3, 3), np.uint8)
+        for li, (s, m) in enumerate(zip(scales, maps, strict=True)):
+            if m.size == 0:
+                continue
+            peak = (m >= cv2.dilate(m, kernel)) & (m > thr)
+            ys, xs = np.nonzero(peak)
+            for yp, xp in zip(ys.tolist(), xs.tolist(), strict=True):
+                y, x = yp - py, xp - px
+                u0 = c * (x + 1 + left) / s - 0.5
+                v0 = c * (y + 1 + top) / s - 0.5
+                u1 = c * (x + 1 + right) / s - 0.5
+                v1 = c * (y + 1 + bottom) / s - 0.5
+                dets.append(Detection((u0, v0, u1, v1), float(m[yp, xp]), li, s))
+        return dets
+
+    def describe(self, det: Detection, scales: list[float], maps: list[np.ndarray],
+                 shape: tuple[int, int]) -> tuple[tuple[float, float], tuple[float, float], int]:
+        """Eq. 3.1–3.3 on the detection's bbox sub-window: peak and σ (image pixels)."""
+        h, w = shape
+        u0, v0, u1, v1 = det.bbox
+        us = np.arange(max(int(np.ceil(u0)), 0), min(int(np.floor(u1)), w - 1) + 1, dtype=float)
+        vs = np.arange(max(int(np.ceil(v0)), 0), min(int(np.floor(v1)), h - 1) + 1, dtype=float)
+        if us.size < 2 or vs.size < 2:
+            return ((0.5 * (u0 + u1), 0.5 * (v0 + v1)), (float(u1 - u0), float(v1 - v0)), 0)
+        top, left, bottom, right = self.filt.object_cells
+        occ = (0.5 * (top + bottom), 0.5 * (left + right))
+        subs = []
+        thr = self.threshold - self.config.level_margin
+        for s, m in zip(scales, maps, strict=True):
+            if m.size == 0 or abs(np.log2(s / det.scale)) > self.config.fusion_octaves + 1e-9:
+                continue
+            sub = level_submap(m, s, self.filt.cell, occ, us, vs, self.pad)
+            if float(sub.max()) >= thr:  # the object is identified at this level
+                subs.append(sub)
+        fused = fuse_maps(subs)  # eq. 3.2
+        if fused is None:
+            return ((0.5 * (u0 + u1), 0.5 * (v0 + v1)), (float(u1 - u0), float(v1 - v0)), 0)
+        peak, std = map_gaussian(fused, (float(us[0]), float(vs[0])))  # eq. 3.3
+        return peak, std, len(subs)
+
+    def identify(self, image_bgr: np.ndarray, image_id: str | None = None,
+                 **envelope: Any) -> list[CameraIdentification]:
+        return [d for d, _ in self.identify_debug(image_bgr, image_id, **envelope)]
+
+    def identify_debug(self, image_bgr: np.ndarray, image_id: str | None = None,
+                       **envelope: Any) -> list[tuple[CameraIdentification, dict[str, Any]]]:
+        """Identifications plus the raw eq. 3.3 values (σ before calibration, levels)."""
+        if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim not in (2, 3):
+            raise InputError("image: expected an HxW or HxWx3 uint8 array")
+        gray = to_gray(image_bgr)
+        v_off = 0
+        if self.config.roi is not None:
+            v0, v1 = self.config.roi
+            v1 = min(v1, gray.shape[0])
+            if v0 >= v1:
+                raise InputError(f"roi {self.config.roi} outside the {gray.shape[0]}-row image")
+            gray = gray[v0:v1]
+            v_off = v0
+        scales, maps = self.score_pyramid(gray)
+        dets = nms(self.raw_detections(scales, maps), self.config.nms_overlap)
+        dets = dets[: self.config.max_detections]
+        out = []
+        corr = self.correction
+        a_u, a_v = self.cov_scale
+        floor = self.cov_floor
+        for det in dets:
+            peak, std, n_lev = self.describe(det, scales, maps, gray.shape[:2])
+            reason = None if n_lev else "score maps have no common support"
+            if reason is None:
+                reason = check_detection(det.bbox, peak, std, self.config.max_shift,
+                                         self.config.max_ellipse, self.config.ellipse_p)
+            accepted = reason is None
+            bbox = (det.bbox[0], det.bbox[1] + v_off, det.bbox[2], det.bbox[3] + v_off)
+            raw_peak = (peak[0], peak[1] + v_off)
+            final = corr.apply(raw_peak, bbox) if accepted else raw_peak  # eq. 5.10
+            cov = [[(a_u * std[0]) ** 2 + floor**2, 0.0], [0.0, (a_v * std[1]) ** 2 + floor**2]]
+            ident = CameraIdentification(
+                bbox=tuple(float(v) for v in bbox), peak=(float(final[0]), float(final[1])),
+                covariance=cov, score=det.score, accepted=accepted, reason=reason,
+                image_id=image_id, **envelope,
+            )
+            out.append((ident, {"raw_peak": raw_peak, "std": std, "levels": n_lev,
+                                "scale": det.scale}))
+        return out
+
+
+def draw_identifications(image_bgr: np.ndarray, idents: list[CameraIdentification],
+                         p: float = 0.95) -> np.ndarray:
+    """Thesis Fig. 3.34 style: every box in blue, the p-ellipse (green) only when valid,
+    rejected boxes annotated with the reason."""
+    from forksight.uncertainty import ellipse_points
+
+    img = image_bgr.copy() if image_bgr.ndim == 3 else cv2.cvtColor(image_bgr, cv2.COLOR_GRAY2BGR)
+    for d in idents:
+        u0, v0, u1, v1 = (int(round(v)) for v in d.bbox)
+        cv2.rectangle(img, (u0, v0), (u1, v1), (255, 0, 0), 2)
+        if d.accepted:
+            pts = ellipse_points(np.array(d.peak), np.array(d.covariance), p)
+            cv2.polylines(img, [np.round(pts).astype(np.int32)], True, (0, 255, 0), 2)
+            cv2.drawMarker(img, (int(round(d.peak[0])), int(round(d.peak[1]))), (0, 255, 0),
+                           cv2.MARKER_CROSS, 10, 1)
+            label = f"{d.score:.2f}"
+        else:
+            label = "rejected: " + " ".join((d.reason or "").split()[:2])
+        cv2.putText(img, label, (u0, max(v0 - 5, 12)), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 0, 0) if not d.accepted else (0, 200, 0), 1, cv2.LINE_AA)
+    return img

@@ -1,0 +1,86 @@
+"""Linear root filter (Dalal–Triggs / Felzenszwalb root) scored densely on a HOG pyramid.
+
+The score at every cell of every level is β·Φ(x) (thesis §3.2.3), computed as a filter
+correlation: one BLAS product F·Wᵀ gives every (cell, filter-tap) partial dot product and
+the fh·fw shifted slices of it are summed — no per-window Python loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from services.camera.hog import N_FEAT
+
+
+@dataclass
+class RootFilter:
+    """Filter weights (fh, fw, 31) and bias; the object occupies the inner box
+    ``object_cells`` = (top, left, bottom, right) in filter cells (the rest is context)."""
+
+    weights: np.ndarray
+    bias: float
+    object_cells: tuple[float, float, float, float]
+    cell: int = 8
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return int(self.weights.shape[0]), int(self.weights.shape[1])
+
+    def save(self, path: str | Path) -> None:
+        import json
+
+        np.savez_compressed(
+            path,
+            weights=self.weights.astype(np.float32),
+            bias=np.float64(self.bias),
+            object_cells=np.asarray(self.object_cells, dtype=np.float64),
+            cell=np.int64(self.cell),
+            meta=np.array(json.dumps(self.meta)),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> RootFilter:
+        import json
+
+        with np.load(path, allow_pickle=False) as z:
+            w = z["weights"].astype(np.float32)
+            if w.ndim != 3 or w.shape[2] != N_FEAT:
+                raise ValueError(f"{path}: filter shape {w.shape} is not (fh, fw, {N_FEAT})")
+            return cls(
+                weights=w,
+                bias=float(z["bias"]),
+                object_cells=tuple(float(v) for v in z["object_cells"]),
+                cell=int(z["cell"]),
+                meta=json.loads(str(z["meta"])),
+            )
+
+
+def score_map(features: np.ndarray, weights: np.ndarray, bias: float = 0.0) -> np.ndarray:
+    """Dense correlation score s[y, x] = Σ w[dy, dx, :]·F[y+dy, x+dx, :] + b,
+    shape (h−fh+1, w−fw+1); empty when the level is smaller than the filter."""
+    h, w, d = features.shape
+    fh, fw, _ = weights.shape
+    oh, ow = h - fh + 1, w - fw + 1
+    if oh <= 0 or ow <= 0:
+        return np.zeros((max(oh, 0), max(ow, 0)), np.float32)
+    k = fh * fw
+    # One BLAS product gives every tap's partial dot product as a contiguous plane:
+    # g[dy, dx] = (F · w[dy, dx]) over the whole level; the window score is the sum of
+    # the planes shifted by (dy, dx) — fh·fw contiguous slice additions.
+    f2 = np.ascontiguousarray(features, dtype=np.float32).reshape(h * w, d)
+    taps = np.ascontiguousarray(weights, dtype=np.float32).reshape(k, d)
+    g = (taps @ f2.T).reshape(fh, fw, h, w)
+    out = np.full((oh, ow), np.float32(bias))
+    for dy in range(fh):
+        for dx in range(fw):
+            out += g[dy, dx, dy:dy + oh, dx:dx + ow]
+    return out
+
+
+def window_features(features: np.ndarray, y: int, x: int, fh: int, fw: int) -> np.ndarray:
+    """The flattened filter-sized feature window at cell (y, x) (training samples)."""
+    return features[y:y + fh, x:x + fw].reshape(-1)

@@ -1,0 +1,66 @@
+"""`forksight serve camera`: images → CameraIdentifier.identify → …/ident/camera."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import cv2
+import numpy as np
+
+from forksight.bus import codec
+from forksight.bus.common import need, put_model, with_agv
+from forksight.bus.qos import Inbox, reliable_publisher, subscribe
+from forksight.bus.runner import Service
+from forksight.messages import Timestamp
+
+log = logging.getLogger("forksight.camera")
+
+
+def decode_bgr(meta, data: bytes) -> np.ndarray:
+    if meta.format == "raw_bgr8":
+        return np.frombuffer(data, np.uint8).reshape(meta.height, meta.width, 3)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"image {meta.id}: cannot decode {meta.format}")
+    return img
+
+
+def run(cfg: dict[str, Any]) -> None:
+    cls = need("services.camera.identifier", "CameraIdentifier")
+    ident = cls.load(cfg["camera"].get("model"))
+    with Service("camera", cfg) as svc:
+        k = svc.keys
+        inbox = Inbox(size=1, ring=True)
+        svc.keep(subscribe(svc.session, k.image, inbox))
+        pub = svc.keep(reliable_publisher(svc.session, k.ident_camera))
+        while not svc.stop.is_set():
+            m = inbox.get(timeout=0.2)
+            if m is None:
+                continue
+            error, items = None, []
+            try:
+                meta = codec.decode_image(m.attachment or b"")
+            except Exception as exc:  # noqa: BLE001
+                log.warning("image without valid metadata: %s", exc)
+                continue
+            try:
+                img = decode_bgr(meta, m.payload)
+                items = ident.identify(
+                    img, image_id=meta.id, agv=cfg["agv"], timestamp=meta.timestamp
+                )
+                items = with_agv(items, cfg["agv"])
+            except Exception as exc:  # noqa: BLE001
+                error = f"{type(exc).__name__}: {exc}"
+                log.warning("identify failed: %s", error)
+            put_model(
+                pub,
+                codec.CameraIdentBatch(
+                    agv=cfg["agv"],
+                    timestamp=meta.timestamp,
+                    publish_time=Timestamp.now(),
+                    image_id=meta.id,
+                    items=items,
+                    error=error,
+                ),
+            )

@@ -1,0 +1,549 @@
+"""Training of the pallet root filter on simulated images (thesis Fig. 3.17–3.18).
+
+Positives: the visible fork face of every pallet, cut from the HOG pyramid level where it
+best fits the filter's object box. Negatives: random windows away from pallets (clutter
+scenes without pallets and the background of pallet scenes), then hard-negative mining
+rounds (Felzenszwalb et al.: data-mining of false positives). Linear SVM (liblinear).
+Afterwards a calibration pass on separate control images fits the detection threshold,
+the eq. 5.10 correction and the σ scale of the eq. 3.3 covariance.
+
+Seeds (documented in docs/qualification/camera_training.md): training images use
+``[seed, 1, i]`` / ``[seed, 2, i]`` streams with scenario seeds TRAIN_SEED_BASE + i,
+control images CONTROL_SEED_BASE + i; evaluation must use seeds ≥ EVAL_SEED_MIN.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from services.camera.hog import Level, feature_pyramid, pyramid_scales, to_gray
+from services.camera.model import RootFilter, score_map
+
+TRAIN_SEED_BASE = 100_000  # scenario seeds 100000–199999: training
+CONTROL_SEED_BASE = 200_000  # 200000–299999: control / held-out validation for the report
+EVAL_SEED_MIN = 500_000  # evaluation seeds must be ≥ this (never seen in training)
+
+FILTER_CELLS = (6, 24)  # rows, cols (8-px cells): 4×22 object + 1-cell context ring
+OBJECT_CELLS = (1.0, 1.0, 5.0, 23.0)  # top, left, bottom, right in filter cells
+
+
+@dataclass
+class Sample:
+    """One rendered image: grayscale uint8 and the visible pallet face boxes."""
+
+    gray: np.ndarray
+    boxes: np.ndarray  # (N, 4) u0 v0 u1 v1
+    centers: np.ndarray  # (N, 2) true face centre pixels
+    scan_centers: np.ndarray  # (N, 2) projected scan-plane point
+    distances: np.ndarray
+    yaws: np.ndarray
+    seed: int = 0
+    conditions: dict = field(default_factory=dict)
+
+
+Renderer = Callable[[int, bool, np.random.Generator], Sample]
+
+
+@dataclass
+class TrainConfig:
+    seed: int = 0
+    n_pos_images: int = 450
+    n_neg_images: int = 250
+    n_control_images: int = 200
+    n_control_neg_images: int = 100
+    distance: tuple[float, float] = (1.0, 6.0)
+    yaw_deg: tuple[float, float] = (-30.0, 30.0)
+    random_per_image: int = 40
+    mining_rounds: int = 2
+    mining_per_image: int = 30
+    C: float = 0.01
+    pos_weight: float = 2.0
+    flip: bool = True
+    near_per_image: int = 20
+    image_scale: float = 1.0
+    min_scale: float = 0.15
+    per_octave: int = 10
+
+
+def sample_conditions(rng: np.random.Generator) -> dict[str, Any]:
+    """Lighting/optics variation: brightness, low light, backlight, noise, blur, motion."""
+    r = rng.random()
+    c: dict[str, Any] = {
+        "brightness": float(rng.uniform(0.6, 1.3)),
+        "noise_sigma": float(rng.uniform(1.0, 6.0)),
+        "blur_sigma": float(rng.uniform(0.0, 1.0)),
+        "low_light": bool(r < 0.15),
+        "backlight": bool(0.15 <= r < 0.30),
+    }
+    if rng.random() < 0.2:
+        c["motion_blur_px"] = float(rng.uniform(1.0, 4.0))
+    return c
+
+
+def sim_renderer(distance: tuple[float, float] = (1.0, 6.0),
+                 yaw_deg: tuple[float, float] = (-30.0, 30.0),
+                 n_pallets: tuple[int, int] = (1, 2)) -> Renderer:
+    """Images from the project simulator (forksight.sim.camera + random_scenario)."""
+    from forksight.sim.camera import ImageConditions, render_image
+    from forksight.sim.scenarios import random_scenario
+
+    def render(seed: int, no_pallets: bool, rng: np.random.Generator) -> Sample:
+        cond = sample_conditions(rng)
+        scn = random_scenario(seed, n_pallets=n_pallets, distance=distance, yaw_deg=yaw_deg,
+                              distractors=True, no_pallets=no_pallets)
+        res = render_image(scn.scene, scn.world_T_camera(), scn.rig.intrinsics,
+                           np.random.default_rng([seed, 7]), ImageConditions.from_dict(cond))
+        return sample_from_render(res, seed, cond)
+
+    return render
+
+
+def cached(renderer: Renderer, cache_dir: str | None) -> Renderer:
+    """Wrap a renderer with an on-disk cache keyed by (seed, no_pallets): re-training with
+    other SVM settings then skips rendering. The rng is only drawn by the renderer, so a
+    cached sample is exactly what a fresh render with the same seed would give."""
+    if cache_dir is None:
+        return renderer
+    from pathlib import Path
+
+    root = Path(cache_dir)
+    root.mkdir(parents=True, exist_ok=True)
+
+    def render(seed: int, no_pallets: bool, rng: np.random.Generator) -> Sample:
+        f = root / f"{seed}_{int(no_pallets)}.npz"
+        if f.is_file():
+            import json
+
+            with np.load(f, allow_pickle=False) as z:
+                return Sample(z["gray"], z["boxes"], z["centers"], z["scan_centers"],
+                              z["distances"], z["yaws"], int(z["seed"]),
+                              json.loads(str(z["conditions"])))
+        s = renderer(seed, no_pallets, rng)
+        import json
+
+        np.savez_compressed(f, gray=s.gray, boxes=s.boxes, centers=s.centers,
+                            scan_centers=s.scan_centers, distances=s.distances, yaws=s.yaws,
+                            seed=s.seed, conditions=np.array(json.dumps(s.conditions)))
+        return s
+
+    return render
+
+
+def fully_visible(p: Any) -> bool:
+    """A pallet face that is a fair positive: visible, inside the frame, not occluded."""
+    inside = float(getattr(p, "inside_fraction", 1.0))
+    occl = float(getattr(p, "occluded_fraction", 0.0))
+    return bool(p.visible) and inside >= 0.99 and occl <= 0.05
+
+
+def sample_from_render(res: Any, seed: int = 0, cond: dict | None = None) -> Sample:
+    """Fully visible pallet faces are positives; partly visible ones are neither positives
+    nor negatives (kept as ``_ignore_boxes`` so negative sampling stays away from them)."""
+    vis = [p for p in res.pallets if fully_visible(p)]
+    conditions = dict(cond or {})
+    conditions["_ignore_boxes"] = [list(map(float, p.bbox)) for p in res.pallets
+                                   if not fully_visible(p)]
+    return Sample(
+        gray=to_gray(res.image).astype(np.uint8),
+        boxes=np.array([p.bbox for p in vis], dtype=float).reshape(-1, 4),
+        centers=np.array([p.face_center_px for p in vis], dtype=float).reshape(-1, 2),
+        scan_centers=np.array([p.scanplane_center_px for p in vis], dtype=float).reshape(-1, 2),
+        distances=np.array([p.distance for p in vis], dtype=float),
+        yaws=np.array([p.yaw for p in vis], dtype=float),
+        seed=seed, conditions=conditions,
+    )
+
+
+def flip_sample(s: Sample) -> Sample:
+    """Left–right mirror of an image and its boxes."""
+    w = s.gray.shape[1]
+    b = s.boxes.copy()
+    if b.size:
+        b[:, 0], b[:, 2] = w - 1 - s.boxes[:, 2], w - 1 - s.boxes[:, 0]
+    c = dict(s.conditions)
+    ign = np.array(c.get("_ignore_boxes", []), dtype=float).reshape(-1, 4)
+    if ign.size:
+        ign[:, [0, 2]] = w - 1 - ign[:, [2, 0]]
+    c["_ignore_boxes"] = ign.tolist()
+    cen = s.centers.copy()
+    cen[:, 0] = w - 1 - cen[:, 0]
+    return Sample(s.gray[:, ::-1].copy(), b, cen, s.scan_centers, s.distances, -s.yaws, s.seed, c)
+
+
+def _iou_cover(boxes: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """(N,) max over gt of intersection / min(area) — any real overlap with a pallet."""
+    if gt.size == 0 or boxes.size == 0:
+        return np.zeros(len(boxes))
+    iw = np.clip(np.minimum(boxes[:, None, 2], gt[None, :, 2])
+                 - np.maximum(boxes[:, None, 0], gt[None, :, 0]), 0, None)
+    ih = np.clip(np.minimum(boxes[:, None, 3], gt[None, :, 3])
+                 - np.maximum(boxes[:, None, 1], gt[None, :, 1]), 0, None)
+    inter = iw * ih
+    a = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    b = (gt[:, 2] - gt[:, 0]) * (gt[:, 3] - gt[:, 1])
+    return (inter / np.minimum(a[:, None], b[None, :])).max(axis=1)
+
+
+def window_boxes(level_shape: tuple[int, int], scale: float, fshape: tuple[int, int],
+                 cell: int = 8) -> np.ndarray:
+    """Image-pixel object boxes of every window position of a level, (oh, ow, 4)."""
+    fh, fw = fshape
+    oh, ow = level_shape[0] - fh + 1, level_shape[1] - fw + 1
+    top, left, bottom, right = OBJECT_CELLS
+    ys, xs = np.mgrid[0:oh, 0:ow].astype(float)
+    return np.stack([cell * (xs + 1 + left) / scale - 0.5, cell * (ys + 1 + top) / scale - 0.5,
+                     cell * (xs + 1 + right) / scale - 0.5, cell * (ys + 1 + bottom) / scale - 0.5],
+                    axis=-1)
+
+
+def _excluded(sample: Sample) -> np.ndarray:
+    ign = np.array(sample.conditions.get("_ignore_boxes", []), dtype=float).reshape(-1, 4)
+    return np.vstack([sample.boxes, ign])
+
+
+def positive_windows(levels: list[Level], sample: Sample, fshape: tuple[int, int],
+                     cell: int = 8, n_levels: int = 2) -> list[np.ndarray]:
+    """Feature windows whose object box best matches each visible face box, at the
+    ``n_levels`` best-fitting pyramid levels (a little scale jitter)."""
+    fh, fw = fshape
+    top, left, bottom, right = OBJECT_CELLS
+    out = []
+    for u0, v0, u1, v1 in sample.boxes:
+        w, h = u1 - u0, v1 - v0
+        if w <= 1 or h <= 1:
+            continue
+        errs = [abs(np.log(lv.scale * w / (cell * (right - left))))
+                + abs(np.log(lv.scale * h / (cell * (bottom - top)))) for lv in levels]
+        for li in np.argsort(errs)[:n_levels]:
+            if errs[li] > 0.5:
+                continue
+            lv = levels[int(li)]
+            x = int(round(lv.scale * (u0 + 0.5) / cell - 1 - left))
+            y = int(round(lv.scale * (v0 + 0.5) / cell - 1 - top))
+            hh, ww = lv.features.shape[:2]
+            if 0 <= y <= hh - fh and 0 <= x <= ww - fw:
+                out.append(lv.features[y:y + fh, x:x + fw].reshape(-1))
+    return out
+
+
+def _negative_ok(boxes: np.ndarray, sample: Sample) -> np.ndarray:
+    """Windows that may serve as negatives: IoU < 0.5 with every fully visible face (so
+    badly aligned windows on a pallet are negatives — this is what makes the score peak
+    sharp) and no real overlap (< 20 % cover) with partly visible pallets."""
+    ok = np.ones(len(boxes), bool)
+    if sample.boxes.size:
+        ok &= _iou(boxes, sample.boxes).max(axis=1) < 0.5
+    ign = np.array(sample.conditions.get("_ignore_boxes", []), dtype=float).reshape(-1, 4)
+    if ign.size:
+        ok &= _iou_cover(boxes, ign) < 0.2
+    return ok
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    iw = np.clip(np.minimum(a[:, None, 2], b[None, :, 2])
+                 - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    ih = np.clip(np.minimum(a[:, None, 3], b[None, :, 3])
+                 - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = iw * ih
+    aa = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    bb = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    return inter / (aa[:, None] + bb[None, :] - inter)
+
+
+def negative_windows(levels: list[Level], sample: Sample, fshape: tuple[int, int],
+                     rng: np.random.Generator, n: int, weights: np.ndarray | None = None,
+                     bias: float = 0.0, min_score: float = -1.0, cell: int = 8,
+                     near: int = 0) -> list[np.ndarray]:
+    """Negative windows: random (weights None) or the highest-scoring ones above
+    ``min_score`` under the current filter (hard negatives). ``near`` extra random
+    windows are drawn among the misaligned windows on the pallets (IoU 0.1–0.5)."""
+    fh, fw = fshape
+    cands = []  # (score, level, y, x)
+    near_c = []
+    for li, lv in enumerate(levels):
+        hh, ww = lv.features.shape[:2]
+        if hh < fh or ww < fw:
+            continue
+        boxes = window_boxes((hh, ww), lv.scale, fshape, cell).reshape(-1, 4)
+        ok = _negative_ok(boxes, sample)
+        if near and sample.boxes.size:
+            io = _iou(boxes, sample.boxes).max(axis=1)
+            near_c += [(li, int(j)) for j in np.flatnonzero(ok & (io > 0.1))]
+        if weights is None:
+            idx = np.flatnonzero(ok)
+            if idx.size:
+                k = min(idx.size, max(1, n // max(len(levels), 1)))
+                for j in rng.choice(idx, size=k, replace=False):
+                    cands.append((0.0, li, int(j) // (ww - fw + 1), int(j) % (ww - fw + 1)))
+        else:
+            s = score_map(lv.features, weights, bias).reshape(-1)
+            idx = np.flatnonzero(ok & (s > min_score))
+            if idx.size:
+                top_idx = idx[np.argsort(-s[idx])[:n]]
+                for j in top_idx:
+                    cands.append((float(s[j]), li, int(j) // (ww - fw + 1), int(j) % (ww - fw + 1)))
+    if weights is not None:
+        cands.sort(key=lambda t: -t[0])
+        cands = cands[:n]
+    if near_c:
+        for k in rng.choice(len(near_c), size=min(near, len(near_c)), replace=False):
+            li, j = near_c[int(k)]
+            ww = levels[li].features.shape[1]
+            cands.append((0.0, li, j // (ww - fw + 1), j % (ww - fw + 1)))
+    return [levels[li].features[y:y + fh, x:x + fw].reshape(-1) for _, li, y, x in cands]
+
+
+def fit_svm(X: np.ndarray, y: np.ndarray, C: float, pos_weight: float, seed: int
+            ) -> tuple[np.ndarray, float]:
+    from sklearn.svm import LinearSVC
+
+    clf = LinearSVC(C=C, class_weight={1: pos_weight, 0: 1.0}, random_state=seed,
+                    max_iter=4000, dual=True, tol=1e-4)
+    clf.fit(X, y)
+    return clf.coef_.ravel().astype(np.float32), float(clf.intercept_[0])
+
+
+def train_filter(renderer: Renderer, cfg: TrainConfig,
+                 log: Callable[[str], None] = lambda s: None) -> tuple[RootFilter, dict]:
+    """Render, extract, train, mine; returns the filter (threshold etc. not yet fitted)."""
+    t0 = time.perf_counter()
+    fshape = FILTER_CELLS
+    pos_imgs, neg_imgs = [], []
+    for i in range(cfg.n_pos_images):
+        pos_imgs.append(renderer(TRAIN_SEED_BASE + cfg.seed * 10_000 + i, False,
+                                 np.random.default_rng([cfg.seed, 1, i])))
+    for i in range(cfg.n_neg_images):
+        neg_imgs.append(renderer(TRAIN_SEED_BASE + cfg.seed * 10_000 + 5_000 + i, True,
+                                 np.random.default_rng([cfg.seed, 2, i])))
+    t_render = time.perf_counter() - t0
+    log(f"rendered {len(pos_imgs)} pallet + {len(neg_imgs)} clutter images in {t_render:.0f} s")
+    rng = np.random.default_rng([cfg.seed, 3])
+
+    def pyr(s: Sample) -> list[Level]:
+        sc = pyramid_scales(s.gray.shape, cfg.min_scale, cfg.image_scale, cfg.per_octave, fshape)
+        return feature_pyramid(s.gray.astype(np.float32), sc, 8, cfg.per_octave)
+
+    P, N = [], []
+    for s in pos_imgs:
+        lv = pyr(s)
+        P += positive_windows(lv, s, fshape)
+        N += negative_windows(lv, s, fshape, rng, cfg.random_per_image // 2,
+                              near=cfg.near_per_image)
+        if cfg.flip:  # pallet faces are left–right symmetric: mirrored images are positives
+            P += positive_windows(pyr(flip_sample(s)), flip_sample(s), fshape)
+    for s in neg_imgs:
+        N += negative_windows(pyr(s), s, fshape, rng, cfg.random_per_image)
+    if not P or not N:
+        raise RuntimeError(f"no training windows (positives {len(P)}, negatives {len(N)})")
+    Xp = np.array(P, np.float32)
+    Xn = np.array(N, np.float32)
+    n_random = len(Xn)
+    log(f"{len(Xp)} positive windows, {len(Xn)} random negatives")
+
+    def fit() -> tuple[np.ndarray, float]:
+        X = np.vstack([Xp, Xn])
+        y = np.r_[np.ones(len(Xp), np.int64), np.zeros(len(Xn), np.int64)]
+        return fit_svm(X, y, cfg.C, cfg.pos_weight, cfg.seed)
+
+    w, b = fit()
+    rounds = []
+    for r in range(cfg.mining_rounds):
+        W = w.reshape(fshape[0], fshape[1], -1)
+        hard = []
+        for s in neg_imgs + pos_imgs:
+            hard += negative_windows(pyr(s), s, fshape, rng, cfg.mining_per_image, W, b, -1.0)
+        if hard:
+            Xn = np.vstack([Xn, np.array(hard, np.float32)])
+            # Keep the negative cache bounded (Felzenszwalb: shrink by easy examples).
+            if len(Xn) > 60_000:
+                sc = Xn @ w + b
+                Xn = Xn[np.argsort(-sc)[:60_000]]
+        rounds.append({"round": r + 1, "hard_negatives": len(hard), "negatives": len(Xn)})
+        log(f"mining round {r + 1}: {len(hard)} hard negatives, cache {len(Xn)}")
+        w, b = fit()
+    W = w.reshape(fshape[0], fshape[1], -1)
+    filt = RootFilter(W, b, OBJECT_CELLS, 8, {})
+    info = {
+        "positive_images": len(pos_imgs), "negative_images": len(neg_imgs),
+        "positive_windows": int(len(Xp)), "random_negative_windows": int(n_random),
+        "final_negative_windows": int(len(Xn)), "mining": rounds,
+        "train_accuracy_pos": float(np.mean(Xp @ w + b > 0)),
+        "train_accuracy_neg": float(np.mean(Xn @ w + b < 0)),
+        "seconds_render": t_render, "seconds_total": time.perf_counter() - t0,
+        "train_scenario_seeds": [TRAIN_SEED_BASE + cfg.seed * 10_000,
+                                 TRAIN_SEED_BASE + cfg.seed * 10_000 + 5_000
+                                 + cfg.n_neg_images - 1],
+    }
+    return filt, info
+
+
+def _match_control(out: list, s: Sample) -> tuple[list, int]:
+    """Per visible face: best accepted identification (box covering ≥ 50 %) as
+    (score, raw peak, std, bbox, target, distance); plus the count of accepted detections
+    on nothing (false positives)."""
+    rows = []
+    used = set()
+    for b, c, d in zip(s.boxes, s.centers, s.distances, strict=True):
+        best = None
+        for k, (ident, dbg) in enumerate(out):
+            if not ident.accepted or _iou_cover(np.array([ident.bbox]), b[None])[0] < 0.5:
+                continue
+            e = float(np.hypot(*(np.array(dbg["raw_peak"]) - c)))
+            if best is None or e < best[0]:
+                best = (e, k)
+        if best is not None:
+            ident, dbg = out[best[1]]
+            used.add(best[1])
+            rows.append((ident.score, dbg["raw_peak"], dbg["std"], ident.bbox, tuple(c), float(d)))
+    excl = _excluded(s)
+    fp = sum(1 for k, (ident, _) in enumerate(out) if ident.accepted and k not in used
+             and _iou_cover(np.array([ident.bbox]), excl).max(initial=0.0) < 0.1)
+    return rows, fp
+
+
+def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
+              log: Callable[[str], None] = lambda s: None,
+              base: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Fit, on control images (seeds never used for the filter nor for evaluation), the
+    detection threshold, the eq. 5.10 correction and the σ scale of the eq. 3.3 covariance,
+    and measure precision/recall there (the training report's held-out set).
+
+    Threshold: just above the best accepted detection on the control clutter images, but
+    at most the 2 % quantile of the matched pallet scores (recall wins when they conflict).
+    Correction: least squares of peak → true face centre (eq. 5.10).
+    σ scale: per axis a² = mean((e² − floor²)/σ²) of the corrected peak error, so that the
+    mean NEES is ≈ 2 on the control set (the eq. 3.3 σ is a score-map spread, not a pixel
+    error; the thesis uses it for rejection, fusion needs it in pixels).
+    """
+    from services.camera.correction import fit_correction
+    from services.camera.identifier import CameraIdentifier, DetectorConfig
+
+    def ident(thr: float) -> CameraIdentifier:
+        return CameraIdentifier(filt, DetectorConfig(**{
+            "image_scale": cfg.image_scale, "min_scale": cfg.min_scale,
+            "per_octave": cfg.per_octave, **(base or {}), "threshold": thr,
+            "correction": {"k_w": 0.0, "k_h": 0.0}, "cov_scale": (1.0, 1.0),
+            "cov_floor_px": 0.0}))
+
+    pos = [renderer(CONTROL_SEED_BASE + cfg.seed * 10_000 + i, False,
+                    np.random.default_rng([cfg.seed, 4, i])) for i in range(cfg.n_control_images)]
+    neg = [renderer(CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + i, True,
+                    np.random.default_rng([cfg.seed, 5, i]))
+           for i in range(cfg.n_control_neg_images)]
+    probe = ident(-0.6)
+    scores = []
+    for s in pos:
+        scores += [r[0] for r in _match_control(probe.identify_debug(s.gray), s)[0]]
+    neg_acc = [d.score for s in neg for d in probe.identify(s.gray) if d.accepted]
+    neg_max = max(neg_acc, default=-1.0)
+    q = float(np.quantile(scores, 0.02)) if scores else 0.0
+    thr = float(min(neg_max + 0.02, q))
+    final = ident(thr)
+    rows, fp = [], 0
+    for s in pos:
+        r, f = _match_control(final.identify_debug(s.gray), s)
+        rows += r
+        fp += f
+    fp_neg = sum(d.accepted for s in neg for d in final.identify(s.gray))
+    n_faces = int(sum(len(s.boxes) for s in pos))
+    if not rows:  # a useless filter: keep neutral calibration values and say so
+        log("calibration: WARNING no control pallet was accepted; neutral calibration")
+        rows = [(thr, (0.0, 0.0), (1.0, 1.0), (0.0, 0.0, 1.0, 1.0), (0.0, 0.0), 0.0)]
+        tp_real = 0
+    else:
+        tp_real = len(rows)
+    peaks = np.array([r[1] for r in rows])
+    stds = np.array([r[2] for r in rows])
+    bboxes = np.array([r[3] for r in rows])
+    targets = np.array([r[4] for r in rows])
+    corr = fit_correction(peaks, bboxes, targets)
+    w = bboxes[:, 2] - bboxes[:, 0]
+    h = bboxes[:, 3] - bboxes[:, 1]
+    e = targets - (peaks + np.c_[corr.k_w * w, corr.k_h * h])
+    floor = 0.5
+    a = np.sqrt(np.maximum(np.mean((e**2 - floor**2) / np.maximum(stds, 1e-6) ** 2, axis=0), 1e-6))
+    if tp_real == 0:
+        a = np.ones(2)
+    err = np.hypot(e[:, 0], e[:, 1])
+    tp = tp_real
+    info = {
+        "threshold": thr, "correction": corr.to_dict(), "cov_scale": [float(a[0]), float(a[1])],
+        "cov_floor_px": floor,
+        "control": {
+            "images": len(pos), "clutter_images": len(neg), "faces": n_faces,
+            "accepted": tp, "recall": tp / max(n_faces, 1),
+            "false_accepted_pallet_images": int(fp), "false_accepted_clutter_images": int(fp_neg),
+            "precision": tp / max(tp + fp + fp_neg, 1),
+            "score_q02": q, "clutter_max_accepted_score_probe": float(neg_max),
+            "peak_error_px_median": float(np.median(err)),
+            "peak_within_10px": float(np.mean(err <= 10.0)),
+            "scenario_seeds": [CONTROL_SEED_BASE + cfg.seed * 10_000,
+                               CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + len(neg) - 1],
+        },
+    }
+    log(f"calibration: threshold {thr:.3f}, k_w {corr.k_w:.3f}, k_h {corr.k_h:.3f}, "
+        f"σ scale {a[0]:.3f}/{a[1]:.3f}; control recall {info['control']['recall']:.3f}, "
+        f"precision {info['control']['precision']:.3f}, median error {np.median(err):.1f} px")
+    return info
+
+
+def training_report(meta: dict[str, Any]) -> str:
+    """Markdown training report (docs/qualification/camera_training.md)."""
+    t = meta["training"]
+    c = meta["control"]
+    cfgd = t["config"]
+    lines = [
+        "# Camera pallet detector — training report", "",
+        "Generated by `forksight train camera` (services/camera/train.py). Images come from the",
+        "project simulator only (`forksight.sim.camera.render_image` on",
+        "`forksight.sim.scenarios.random_scenario`), distance "
+        f"{cfgd['distance'][0]}–{cfgd['distance'][1]} m, yaw ±{cfgd['yaw_deg'][1]:.0f}°, random",
+        "brightness / low light / backlight / noise / blur / motion blur, random clutter.", "",
+        "## Seeds", "",
+        f"- filter training scenes: {t['train_scenario_seeds'][0]}–{t['train_scenario_seeds'][1]}"
+        f" (range reserved: {TRAIN_SEED_BASE}–{CONTROL_SEED_BASE - 1})",
+        f"- control / held-out scenes: {c['scenario_seeds'][0]}–{c['scenario_seeds'][1]}"
+        f" (range reserved: {CONTROL_SEED_BASE}–{EVAL_SEED_MIN - 1})",
+        f"- evaluation (`forksight eval camera`) refuses seeds < {EVAL_SEED_MIN}.", "",
+        "## Dataset", "",
+        "| set | images | windows |", "|---|---|---|",
+        f"| pallet images (+ mirrored) | {t['positive_images']} | "
+        f"{t['positive_windows']} positive |",
+        f"| clutter images without pallets | {t['negative_images']} | "
+        f"{t['random_negative_windows']} random negatives |",
+        f"| after {len(t['mining'])} hard-negative rounds | | "
+        f"{t['final_negative_windows']} negatives |", "",
+        "Mining rounds: " + ", ".join(f"round {m['round']}: +{m['hard_negatives']}"
+                                      for m in t["mining"]) + ".", "",
+        f"Linear SVM (liblinear, C = {cfgd['C']}, positive weight {cfgd['pos_weight']}); "
+        f"training accuracy: positives {t['train_accuracy_pos']:.3f}, negatives "
+        f"{t['train_accuracy_neg']:.3f}. Filter {meta.get('filter_cells', '6×24')} cells of 8 px, "
+        "31-dim Felzenszwalb HOG.", "",
+        f"Time: {t.get('cpu_seconds_total', float('nan')):.0f} s CPU (single thread), "
+        f"{t['seconds_total']:.0f} s wall on the shared machine, rendering included "
+        f"(rendering the filter-training images alone: {t['seconds_render']:.0f} s wall).", "",
+        "## Held-out control set (detection level, full post-processing)", "",
+        "| quantity | value |", "|---|---|",
+        f"| control pallet images / faces | {c['images']} / {c['faces']} |",
+        f"| clutter images | {c['clutter_images']} |",
+        f"| recall (accepted, box ≥ 50 % on the face) | {c['recall']:.3f} |",
+        f"| precision | {c['precision']:.3f} |",
+        f"| false accepts in pallet / clutter images | {c['false_accepted_pallet_images']} / "
+        f"{c['false_accepted_clutter_images']} |",
+        f"| median peak error after correction (px) | {c['peak_error_px_median']:.1f} |",
+        f"| share with peak ≤ 10 px | {c['peak_within_10px']:.3f} |", "",
+        "## Fitted on the control set", "",
+        f"- detection threshold {meta['threshold']:.3f} (2 % score quantile "
+        f"{c['score_q02']:.3f}; best accepted clutter score at the probe threshold "
+        f"{c['clutter_max_accepted_score_probe']:.3f})",
+        f"- eq. 5.10 correction: k_w = {meta['correction']['k_w']:.4f}, "
+        f"k_h = {meta['correction']['k_h']:.4f} (thesis: 0.05, 0.12 for its rig/model)",
+        f"- covariance: σ = a·σ(eq. 3.3) ⊕ {meta['cov_floor_px']} px, a = "
+        f"{meta['cov_scale'][0]:.3f} (u), {meta['cov_scale'][1]:.3f} (v)", "",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,87 @@
+"""`forksight qualify fusion`: the fusion qualification campaign (issue 6)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import typer
+
+from forksight.errors import InputError
+
+DEFAULT_POOLS = Path("docs/qualification/fusion_pools.json")
+
+
+def qualify_fusion(
+    seed: int = typer.Option(0, help="Campaign seed."),
+    json_out: Path | None = typer.Option(None, "--json", help="Also write the JSON here."),
+    scenes: int = typer.Option(10_000, help="Statistical-tier scenes (identifier outputs "
+                               "drawn from measured statistics)."),
+    rendered: int = typer.Option(0, help="Rendered-tier scenes through the real identifiers "
+                                 "(~2–5 s each); they refresh the pools."),
+    pools: Path = typer.Option(DEFAULT_POOLS, help="Measured identifier statistics: written "
+                               "by --rendered, read otherwise (assumed statistics if absent)."),
+    no_safety: bool = typer.Option(False, help="Skip the services/safety figures."),
+    plots: Path | None = typer.Option(None, help="Write charts (and rendered examples) here."),
+    report: Path | None = typer.Option(None, help="Also write the Markdown table here."),
+    camera_model: str | None = typer.Option(None, help="Camera model file for the rendered "
+                                            "tier (default: the camera module's)."),
+    cache: Path | None = typer.Option(None, help="Cache the rendered tier's captures here "
+                                      "(seeded, so only time changes)."),
+    prerender_only: bool = typer.Option(False, help="Only fill --cache for --rendered N."),
+    safety_recompute: int = typer.Option(0, help="Re-run the services/safety campaign "
+                                         "with the measured laser errors and N samples "
+                                         "(heavy); 0 = read its result file."),
+    depth_gate: float = typer.Option(1.0, help="max_depth_ambiguity_m of the depth-gate "
+                                     "variant (m)."),
+    separation_trials: int = typer.Option(400, help="Trials per separation in the "
+                                          "distractor-separation study (0 = skip)."),
+) -> None:
+    """Confirmation rate in the 1.5–4 m / ±15° envelope and confirmed false positives."""
+    from rich.console import Console
+
+    from services.fusion.qualify import CampaignConfig, markdown_report, run_campaign
+
+    if scenes < 0 or rendered < 0:
+        raise InputError("--scenes/--rendered: must be ≥ 0")
+    if scenes + rendered == 0:
+        raise InputError("--scenes/--rendered: nothing to run (both are 0)")
+    err = Console(stderr=True)
+    if separation_trials < 0:
+        raise InputError("--separation-trials: must be ≥ 0")
+    cc = CampaignConfig(seed=seed, scenes=scenes, rendered=rendered,
+                        separation_trials=separation_trials)
+    if prerender_only:
+        from services.fusion.qualify import prerender
+
+        if cache is None or rendered == 0:
+            raise InputError("--prerender-only: needs --cache DIR and --rendered N")
+        prerender(cc, cache, lambda k: err.log(f"prerendered {k}/{rendered}"))
+        return
+    examples: list = []
+    res = run_campaign(cc, pools_path=pools, with_safety=not no_safety,
+                       progress=lambda s: err.log(s), examples=examples,
+                       camera_model=camera_model, depth_gate_m=depth_gate, cache=cache,
+                       safety_recompute=safety_recompute)
+    if plots is not None:
+        import cv2
+
+        from services.fusion.plot import campaign_charts, draw_fused
+
+        campaign_charts(res, plots)
+        for i, image, fused in examples:
+            cv2.imwrite(str(plots / f"fusion_example_{i}.png"), draw_fused(image, fused))
+    res.pop("_mhd", None)
+    if report is not None:
+        report.parent.mkdir(parents=True, exist_ok=True)
+        report.write_text(markdown_report(res))
+    text = json.dumps(res, indent=2)
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(text + "\n")
+    sys.stdout.write(text + "\n")
+
+
+def register(groups: dict[str, typer.Typer], root: typer.Typer) -> None:
+    groups["qualify"].command("fusion")(qualify_fusion)

@@ -1,0 +1,267 @@
+"""Laser–camera fusion: one FusedIdentification per laser pallet (thesis §5.3–5.4).
+
+Pipeline per call: time-sync each laser pose to the camera instant (odometry, §5.4) →
+project it with uncertainty (eq. 5.1–5.8) → visibility → Mahalanobis compatibility with the
+accepted camera identifications (eq. 5.9, optionally after the eq. 5.10 correction) →
+brute-force ambiguity rule. A laser pallet outside the camera's view is ``visible = False``
+(not a miss); ``confirmed`` means exactly one compatible camera identification, no ambiguity.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from calibration.file import Calibration
+from forksight.messages import (
+    CameraIdentification,
+    FusedIdentification,
+    LaserIdentification,
+    Odometry,
+    Timestamp,
+)
+from services.fusion.association import associate, corrected_peak, mahalanobis_matrix
+from services.fusion.projection import (
+    intrinsic_vector,
+    laser_to_camera,
+    project_camera_points,
+    project_identifications,
+)
+from services.fusion.sync import Motion, compensate
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Thresholds of the fusion; defaults follow the thesis where it gives a number."""
+
+    threshold: float = 3.0  # eq. 5.9 compatibility (thesis: < 3)
+    divergence_deg: float | None = None  # beam cone δ; None → the calibration's laser model
+    # Where eq. 5.10 is applied. services.camera.identifier already shifts accepted peaks
+    # with its fitted (k_w, k_h) → "camera" (default: nothing more here). "fusion" shifts the
+    # raw peak here with Calibration.camera_correction (for a camera module that does not).
+    camera_correction: Literal["fusion", "camera"] = "camera"
+    sync_tolerance_s: float = 0.002  # |δt| treated as simultaneous without odometry
+    max_dt_s: float = 0.25  # refuse pairs further apart in time
+    max_motion_sigma_m: float = 0.03  # refuse when the motion adds more position σ than this
+    sigma_v: tuple[float, float] = (0.01, 0.03)  # odometry σ_v = a + b·|v|   (m/s)
+    sigma_omega: tuple[float, float] = (0.005, 0.03)  # σ_ω = a + b·|ω|   (rad/s)
+    sigma_dt: float = 0.002  # timestamp jitter between the two sensors (s)
+    min_depth_m: float = 0.1  # in front of the camera
+    image_margin_px: float = 0.0
+    require_full_face: bool = True  # both face edges at the scan plane must be in view
+    face_width_m: float | None = None  # None → the calibration's pallet profile
+    # Extension (not in the thesis): the camera box width must agree with the face width the
+    # laser pose predicts, |ln(w_box / (size_ratio · w_expected))| ≤ size_gate. It resolves
+    # the depth ambiguity along a camera ray that eq. 5.9 alone cannot at long range.
+    # None = off (thesis behaviour); size_ratio = the camera model's box / face convention.
+    size_gate: float | None = None
+    size_ratio: float = 1.0
+    # Extension: eq. 5.9 cannot tell a point from one further along the floor on the same
+    # camera ray; the pixel shift per metre shrinks like d². A pair is confirmable only if an
+    # object ``max_depth_ambiguity_m`` nearer or further would already be incompatible
+    # (MHD ≥ threshold). None = off (thesis behaviour).
+    max_depth_ambiguity_m: float | None = None
+
+
+def _divergence(cal: Calibration, cfg: FusionConfig) -> float:
+    if cfg.divergence_deg is not None:
+        return float(cfg.divergence_deg)
+    from forksight.sim.laser import laser_model
+
+    return float(laser_model(cal.laser_model).divergence_deg)
+
+
+def _face_width(cal: Calibration, cfg: FusionConfig) -> float:
+    if cfg.face_width_m is not None:
+        return float(cfg.face_width_m)
+    from forksight.profiles import pallet_profile
+
+    return float(pallet_profile(cal.pallet_profile).width)
+
+
+def _in_image(uv: np.ndarray, depth: np.ndarray, w: int, h: int, margin: float) -> np.ndarray:
+    return ((depth > 0) & (uv[:, 0] >= margin) & (uv[:, 0] <= w - 1 - margin)
+            & (uv[:, 1] >= margin) & (uv[:, 1] <= h - 1 - margin))
+
+
+def _face_ends_px(poses: np.ndarray, cal: Calibration, cfg: FusionConfig
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (2N, 2) of both fork-face ends at the scan plane (left ends first) and depths."""
+    half = 0.5 * _face_width(cal, cfg)
+    n = np.stack([-np.sin(poses[:, 2]), np.cos(poses[:, 2])], axis=1)  # along the face
+    ends = np.concatenate([poses[:, :2] + half * n, poses[:, :2] - half * n])
+    pts = np.column_stack([ends, np.zeros(len(ends))])
+    pc = laser_to_camera(cal.laser_T_camera, pts)
+    ok = pc[:, 2] > cfg.min_depth_m
+    uv = np.full((len(pc), 2), -1.0)
+    uv[ok] = project_camera_points(intrinsic_vector(cal.intrinsics), pc[ok])
+    return uv, np.where(ok, pc[:, 2], -1.0)
+
+
+def face_in_view(poses: np.ndarray, cal: Calibration, cfg: FusionConfig) -> np.ndarray:
+    """Both ends of the fork face at the scan plane project inside the image."""
+    if len(poses) == 0:
+        return np.zeros(0, dtype=bool)
+    uv, depth = _face_ends_px(poses, cal, cfg)
+    inside = _in_image(uv, depth, cal.intrinsics.width, cal.intrinsics.height,
+                       cfg.image_margin_px)
+    m = len(poses)
+    return inside[:m] & inside[m:]
+
+
+def expected_face_width_px(poses: np.ndarray, cal: Calibration, cfg: FusionConfig
+                           ) -> np.ndarray:
+    """Apparent width (px) of the fork face the laser pose predicts (NaN if behind)."""
+    if len(poses) == 0:
+        return np.zeros(0)
+    uv, depth = _face_ends_px(poses, cal, cfg)
+    m = len(poses)
+    w = np.abs(uv[:m, 0] - uv[m:, 0])
+    return np.where((depth[:m] > 0) & (depth[m:] > 0), w, np.nan)
+
+
+def depth_ambiguity(poses: np.ndarray, J: np.ndarray, C_l: np.ndarray, C_c: np.ndarray,
+                    cal: Calibration, threshold: float) -> np.ndarray:
+    """(L, C) metres a scan-plane point can slide along the floor away from / towards the
+    camera before eq. 5.9 reaches ``threshold``: threshold / ‖g‖_S with g = ∂uv/∂s."""
+    if len(poses) == 0 or len(C_c) == 0:
+        return np.zeros((len(poses), len(C_c)))
+    foot = np.asarray(cal.laser_T_camera, dtype=float)[:2]
+    r = poses[:, :2] - foot
+    r /= np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1e-9)
+    g = np.einsum("nij,nj->ni", J[:, :, 16:18], r)  # pixel shift per metre (N, 2)
+    S = C_l[:, None] + C_c[None, :]  # (L, C, 2, 2)
+    G = np.broadcast_to(g[:, None, :], S.shape[:3])
+    m2 = np.einsum("lcd,lcd->lc", G, np.linalg.solve(S, G[..., None])[..., 0])
+    return threshold / np.sqrt(np.maximum(m2, 1e-18))
+
+
+def _motion(odometry: Odometry | Motion | None, cfg: FusionConfig) -> Motion | None:
+    if odometry is None or isinstance(odometry, Motion):
+        return odometry
+    return Motion.from_odometry(odometry, cfg.sigma_v, cfg.sigma_omega, cfg.sigma_dt)
+
+
+def fuse(laser_ids: list[LaserIdentification], camera_ids: list[CameraIdentification],
+         calibration: Calibration, laser_t_ns: int | Sequence[int] | None = None,
+         camera_t_ns: int | None = None, odometry: Odometry | Motion | None = None,
+         config: FusionConfig = FusionConfig()) -> list[FusedIdentification]:
+    """Fuse one image's camera identifications with the laser identifications.
+
+    ``laser_t_ns`` is one stamp for all laser ids, one per id, or None (each id's own
+    timestamp); ``camera_t_ns`` None → the first camera id's timestamp (or the laser's).
+    """
+    cal, cfg = calibration, config
+    n = len(laser_ids)
+    if laser_t_ns is None:
+        lt = np.array([li.t_ns for li in laser_ids], dtype=np.int64)
+    else:
+        lt = np.broadcast_to(np.asarray(laser_t_ns, dtype=np.int64), (n,)).copy()
+    if camera_t_ns is None:
+        camera_t_ns = camera_ids[0].t_ns if camera_ids else (int(lt[0]) if n else 0)
+    motion = _motion(odometry, cfg)
+    vl = cal.vehicle_T_laser_pose
+
+    poses = np.zeros((n, 3))
+    covs = np.zeros((n, 3, 3))
+    refused: list[str | None] = [None] * n
+    for i, li in enumerate(laser_ids):
+        dt = (int(camera_t_ns) - int(lt[i])) * 1e-9
+        poses[i], covs[i] = li.pose, li.cov
+        if abs(dt) <= cfg.sync_tolerance_s:
+            continue
+        if abs(dt) > cfg.max_dt_s:
+            refused[i] = f"asynchrony: |δt| = {abs(dt) * 1e3:.0f} ms > {cfg.max_dt_s * 1e3:.0f} ms"
+            continue
+        if motion is None:
+            refused[i] = f"asynchrony: δt = {dt * 1e3:.0f} ms and no odometry to compensate"
+            continue
+        comp = compensate(li.pose, li.cov, vl, motion, dt)  # §5.4: laser at the camera instant
+        s_m = float(np.sqrt(np.trace(comp.motion_cov[:2, :2])))
+        if s_m > cfg.max_motion_sigma_m:
+            refused[i] = (f"asynchrony: motion σ {s_m * 100:.1f} cm over δt = {dt * 1e3:.0f} ms "
+                          f"> {cfg.max_motion_sigma_m * 100:.1f} cm")
+        poses[i], covs[i] = comp.pose, comp.cov
+
+    proj = project_identifications(poses[:, :2], covs[:, :2, :2], cal.laser_T_camera,
+                                   cal.laser_T_camera_cov, cal.intrinsics, _divergence(cal, cfg))
+    centre_in = _in_image(proj.uv, proj.depth - cfg.min_depth_m + 1e-12, cal.intrinsics.width,
+                          cal.intrinsics.height, cfg.image_margin_px)
+    visible = centre_in & (face_in_view(poses, cal, cfg) if cfg.require_full_face else True)
+
+    cams = [c for c in camera_ids if c.accepted]
+    if cams:
+        peaks = np.array([c.peak for c in cams], dtype=float)
+        if cfg.camera_correction == "fusion":  # eq. 5.10 applied here
+            peaks = corrected_peak(peaks, np.array([c.bbox for c in cams]), cal.camera_correction)
+        ccov = np.array([c.covariance for c in cams], dtype=float)
+    else:
+        peaks, ccov = np.zeros((0, 2)), np.zeros((0, 2, 2))
+    usable = visible & np.array([r is None for r in refused], dtype=bool)
+    D = mahalanobis_matrix(proj.uv, proj.cov, peaks, ccov)  # eq. 5.9
+    pair_mask = None
+    if cfg.size_gate is not None and cams:
+        exp_w = expected_face_width_px(poses, cal, cfg) * cfg.size_ratio
+        box_w = np.array([c.bbox[2] - c.bbox[0] for c in cams], dtype=float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            pair_mask = np.abs(np.log(box_w[None, :] / exp_w[:, None])) <= cfg.size_gate
+    depth_amb = np.zeros(D.shape)
+    if cfg.max_depth_ambiguity_m is not None and cams:
+        depth_amb = depth_ambiguity(poses, proj.jacobian, proj.cov, ccov, cal, cfg.threshold)
+        ok = depth_amb <= cfg.max_depth_ambiguity_m
+        pair_mask = ok if pair_mask is None else pair_mask & ok
+    # The ambiguity rule sees eq. 5.9 alone: an extra gate may veto a pair but never
+    # resolve an ambiguity ("better a missed identification than a wrong one").
+    assoc = associate(D, cfg.threshold, laser_mask=usable)
+    gated = assoc.match.copy()
+    if pair_mask is not None:
+        has = gated >= 0
+        gated[has] = np.where(pair_mask[np.flatnonzero(has), gated[has]], gated[has], -1)
+
+    out: list[FusedIdentification] = []
+    for i, li in enumerate(laser_ids):
+        j = int(gated[i])
+        row = D[i] if D.shape[1] else np.zeros(0)
+        best = int(np.argmin(row)) if row.size else -1
+        confirmed = bool(usable[i] and j >= 0)
+        if refused[i] is not None:
+            reason = refused[i]
+        elif not visible[i]:
+            reason = ("not visible: behind the camera" if proj.depth[i] <= cfg.min_depth_m
+                      else "not visible: outside the image")
+        elif assoc.ambiguous_laser[i]:
+            k = int(assoc.compatible[i].sum())
+            reason = (f"ambiguous: compatible with {k} camera identifications" if k > 1
+                      else "ambiguous: its camera identification matches several laser pallets")
+        elif j < 0 and pair_mask is not None and bool(
+                np.any((row < cfg.threshold) & ~pair_mask[i])):
+            k_ = int(np.argmin(np.where(row < cfg.threshold, row, np.inf)))
+            reason = (f"depth ambiguous: the image cannot separate objects ±{depth_amb[i, k_]:.2f}"
+                      " m along the camera ray" if depth_amb[i, k_] > (
+                          cfg.max_depth_ambiguity_m or np.inf)
+                      else "camera box size disagrees with the laser distance (size gate)")
+        elif j < 0:
+            reason = ("no compatible camera identification" if best < 0
+                      else f"no compatible camera identification (min distance {row[best]:.2f}"
+                           f" ≥ {cfg.threshold:g})")
+        else:
+            reason = None
+        k = j if j >= 0 else best
+        uv_ok = bool(np.all(np.isfinite(proj.uv[i]))) and proj.depth[i] > 0
+        out.append(FusedIdentification(
+            agv=li.agv,
+            timestamp=Timestamp.from_ns(int(camera_t_ns)),
+            laser=li,
+            camera=cams[k] if k >= 0 else None,
+            projected=tuple(map(float, proj.uv[i])) if uv_ok else None,
+            projected_covariance=proj.cov[i].tolist() if uv_ok else None,
+            mahalanobis=float(row[k]) if k >= 0 and usable[i] else None,
+            distance=float(np.hypot(li.x, li.y)),
+            visible=bool(visible[i]),
+            confirmed=confirmed,
+            reason=reason,
+        ))
+    return out

@@ -1,0 +1,912 @@
+"""Fusion qualification campaign (issue 6): confirmation rate in the thesis envelope
+(1.5–4 m, ±15°, §5.3.2) and confirmed false positives with distractors that fool one sensor,
+with laser–camera asynchrony up to 100 ms while moving at up to 1 m/s.
+
+Two tiers, reported separately and never mixed up:
+
+* **rendered** — full simulation: ray-cast scan → the real laser identifier, rendered image →
+  the real camera identifier, odometry with noise, the camera mounting perturbed from the
+  nominal calibration by its stated covariance. Expensive (~2–5 s a scene). Its measured
+  error / detection / false-positive statistics are saved as *pools*.
+* **statistical** — many scenes where the identifiers' outputs are *drawn* from those pools
+  (laser pose errors with their reported covariances, camera peak errors, detection rates by
+  distance, false-positive covariances), placed on physically separated objects: each scene
+  has pallets plus laser-fooling and camera-fooling objects on the floor (every one of them
+  fools its sensor — the worst case), a per-vehicle calibration error drawn from the
+  calibration covariance, and the same motion/asynchrony. Without pools, documented
+  *assumed* statistics are used and the report says so.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibration.file import Calibration, default_calibration
+from forksight.formats import CameraIntrinsics
+from forksight.geometry import Pose2, wrap_angle
+from forksight.messages import CameraIdentification, FusedIdentification, LaserIdentification
+from forksight.uncertainty import nees_consistent
+from services.fusion.fuse import FusionConfig, expected_face_width_px, face_in_view, fuse
+from services.fusion.sync import Motion, arc_motion
+from services.fusion.synthetic import camera_id, laser_id, true_pixel
+
+DIST_BINS = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.01)
+T0 = 1_767_225_600 * 1_000_000_000
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    seed: int = 0
+    scenes: int = 10_000  # statistical tier
+    rendered: int = 0  # rendered tier (real identifiers on rendered scenes)
+    envelope_dist: tuple[float, float] = (1.5, 4.0)
+    envelope_yaw_deg: float = 15.0
+    distance: tuple[float, float] = (1.0, 6.0)  # where pallets are placed
+    yaw_deg: tuple[float, float] = (-30.0, 30.0)
+    bearing_deg: tuple[float, float] = (-15.0, 15.0)
+    v_max: float = 1.0  # m/s
+    omega_max: float = 0.3  # rad/s
+    async_max_s: float = 0.1
+    moving_fraction: float = 0.7
+    match_pos_m: float = 0.15  # a laser pose this close to a true pallet is that pallet
+    match_yaw_deg: float = 10.0
+    scenes_per_vehicle: int = 100  # statistical tier: one calibration error per vehicle
+    clearance_m: float = 0.8  # distractor objects' centres at least this far from others
+    separation_trials: int = 400  # per separation in the separation study
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+@dataclass
+class Tally:
+    scenes: int = 0
+    pallets: int = 0
+    in_envelope: int = 0
+    in_envelope_out_of_view: int = 0
+    env_confirmed: int = 0
+    env_laser_found: int = 0
+    env_confirmed_given_laser: int = 0
+    env_both_found: int = 0
+    env_confirmed_given_both: int = 0
+    confirmed: int = 0
+    confirmed_false: int = 0
+    refused_async: int = 0
+    laser_fp: int = 0
+    camera_fp: int = 0
+    by_dist: dict[str, list[int]] = field(default_factory=dict)  # bin → [n, laser, confirmed]
+    true_pair_mhd: list[float] = field(default_factory=list)
+    false_pair_min_mhd: list[float] = field(default_factory=list)
+    false_examples: list[dict[str, Any]] = field(default_factory=list)
+
+    def add(self, other: Tally) -> None:
+        for k, v in asdict(other).items():
+            if isinstance(v, int):
+                setattr(self, k, getattr(self, k) + v)
+        for k, v in other.by_dist.items():
+            acc = self.by_dist.setdefault(k, [0, 0, 0])
+            for i in range(3):
+                acc[i] += v[i]
+        self.true_pair_mhd += other.true_pair_mhd
+        self.false_pair_min_mhd += other.false_pair_min_mhd
+        self.false_examples += other.false_examples
+
+    def summary(self) -> dict[str, Any]:
+        q = np.asarray(self.true_pair_mhd)
+        bins = {k: {"pallets": v[0], "laser_found": v[1], "confirmed": v[2],
+                    "confirmed_ratio": v[2] / v[0] if v[0] else None}
+                for k, v in sorted(self.by_dist.items())}
+        return {
+            "scenes": self.scenes,
+            "pallets": self.pallets,
+            "pallets_in_envelope": self.in_envelope,
+            "envelope_out_of_view_excluded": self.in_envelope_out_of_view,
+            "confirmed_ratio": self.env_confirmed / self.in_envelope if self.in_envelope else None,
+            "laser_found_ratio": (self.env_laser_found / self.in_envelope
+                                  if self.in_envelope else None),
+            "confirmed_ratio_given_laser": (self.env_confirmed_given_laser / self.env_laser_found
+                                            if self.env_laser_found else None),
+            "both_found": self.env_both_found,
+            "confirmed_ratio_given_both": (self.env_confirmed_given_both / self.env_both_found
+                                           if self.env_both_found else None),
+            "confirmed": self.confirmed,
+            "confirmed_false": self.confirmed_false,
+            "laser_false_positives": self.laser_fp,
+            "camera_false_positives": self.camera_fp,
+            "refused_asynchrony": self.refused_async,
+            # eq. 5.9 distance from each true laser pallet to its nearest camera id
+            "true_laser_min_mahalanobis": ({"n": int(q.size), "median": float(np.median(q)),
+                                       "p95": float(np.quantile(q, 0.95)),
+                                       "share_below_3": float(np.mean(q < 3.0))}
+                                      if q.size else None),
+            "by_distance": bins,
+            "false_examples": self.false_examples[:10],
+        }
+
+
+def _bin(d: float) -> str:
+    i = int(np.clip(np.searchsorted(DIST_BINS, d, side="right") - 1, 0, len(DIST_BINS) - 2))
+    return f"{DIST_BINS[i]:.1f}-{min(DIST_BINS[i + 1], 6.0):.1f}"
+
+
+def _match_truth(pose: np.ndarray, truth: np.ndarray, cc: CampaignConfig) -> int:
+    if len(truth) == 0:
+        return -1
+    d = np.hypot(truth[:, 0] - pose[0], truth[:, 1] - pose[1])
+    dth = np.abs(wrap_angle(truth[:, 2] - pose[2]))
+    ok = (d < cc.match_pos_m) & (dth < np.deg2rad(cc.match_yaw_deg))
+    return int(np.argmin(np.where(ok, d, np.inf))) if ok.any() else -1
+
+
+def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.ndarray,
+             cc: CampaignConfig, tag: str = "", cam_found: np.ndarray | None = None) -> Tally:
+    """Score one scene: truth poses (n, 3) in the laser frame at the laser instant;
+    ``cam_found`` marks truths the camera identifier found (to isolate the fusion)."""
+    t = Tally(scenes=1, pallets=len(truth))
+    owner = [_match_truth(f.laser.pose, truth, cc) for f in fused]
+    for f, k in zip(fused, owner, strict=True):
+        if k < 0:
+            t.laser_fp += 1
+            if f.mahalanobis is not None:
+                t.false_pair_min_mhd.append(float(f.mahalanobis))
+        if f.reason and f.reason.startswith("asynchrony"):
+            t.refused_async += 1
+        elif f.mahalanobis is not None:  # a real pallet: its nearest camera distribution
+            t.true_pair_mhd.append(float(f.mahalanobis))
+        if f.confirmed:
+            t.confirmed += 1
+            if k < 0:
+                t.confirmed_false += 1
+                t.false_examples.append({"scene": tag, "laser": [f.laser.x, f.laser.y,
+                                         f.laser.theta], "mahalanobis": f.mahalanobis})
+    lo, hi = cc.envelope_dist
+    for i, p in enumerate(truth):
+        d = float(np.hypot(p[0], p[1]))
+        env = lo <= d <= hi and abs(p[2]) <= np.deg2rad(cc.envelope_yaw_deg)
+        mine = [j for j, k in enumerate(owner) if k == i]
+        found = bool(mine)
+        conf = any(fused[j].confirmed for j in mine)
+        if in_view[i]:
+            b = t.by_dist.setdefault(_bin(d), [0, 0, 0])
+            b[0] += 1
+            b[1] += found
+            b[2] += conf
+        if env and not in_view[i]:
+            t.in_envelope_out_of_view += 1
+        if env and in_view[i]:
+            t.in_envelope += 1
+            t.env_laser_found += found
+            t.env_confirmed += conf
+            t.env_confirmed_given_laser += conf and found
+            if cam_found is not None and found and cam_found[i]:
+                t.env_both_found += 1
+                t.env_confirmed_given_both += conf
+    return t
+
+
+def _draw_motion(rng: np.random.Generator, cc: CampaignConfig) -> tuple[float, float, float]:
+    moving = rng.random() < cc.moving_fraction
+    v = float(rng.uniform(0.0, cc.v_max)) if moving else 0.0
+    w = float(rng.uniform(-cc.omega_max, cc.omega_max)) if moving else 0.0
+    return v, w, float(rng.uniform(-cc.async_max_s, cc.async_max_s))
+
+
+def _odometry(v: float, w: float, rng: np.random.Generator, fc: FusionConfig) -> Motion:
+    """What the odometry reports: the true twist plus noise of the stated size."""
+    m = Motion.from_odometry(_Odo(v, w), fc.sigma_v, fc.sigma_omega, fc.sigma_dt)
+    sv, sw = np.sqrt(np.diag(m.cov)[:2])
+    return Motion(v + float(rng.normal(0, sv)), w + float(rng.normal(0, sw)), m.cov)
+
+
+@dataclass
+class _Odo:
+    v: float
+    omega: float
+
+
+def at_camera(poses: np.ndarray, vl: Pose2, v: float, w: float, dt: float) -> np.ndarray:
+    """True pallet poses in the laser frame at the camera instant."""
+    M = arc_motion(v, w, dt)[0]
+    L = vl.inverse().compose(M.inverse().compose(vl))
+    return np.array([L.compose(Pose2.from_array(p)).as_array() for p in poses]).reshape(-1, 3)
+
+
+# --------------------------------------------------------------------------- pools
+
+
+ASSUMED = {
+    "laser_sigma": [0.012, 0.015, math.radians(1.0)],
+    "laser_recall": 0.95,
+    "camera_sigma_px": 4.0,
+    "camera_recall": 0.95,
+    "camera_width_ratio_log_sigma": 0.08,
+    "note": "assumed statistics: no rendered-tier pools were available",
+}
+
+
+@dataclass
+class Pools:
+    """Measured identifier statistics (rendered tier) or the assumed fallback."""
+
+    laser_tp: list[tuple[float, list[float], list[list[float]]]] = field(default_factory=list)
+    laser_recall: list[tuple[float, float, bool]] = field(default_factory=list)
+    laser_fp: list[tuple[list[float], list[list[float]]]] = field(default_factory=list)
+    # (distance, peak error px, covariance, box width / predicted face width)
+    camera_tp: list[tuple[float, list[float], list[list[float]], float]] = field(
+        default_factory=list)
+    camera_recall: list[tuple[float, bool]] = field(default_factory=list)
+    camera_fp: list[tuple[list[float], list[list[float]], list[float]]] = field(
+        default_factory=list)  # (peak, covariance, bbox)
+    scenes: int = 0
+    source: str = "assumed"
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(asdict(self)))
+
+    @staticmethod
+    def load(path: Path) -> Pools:
+        d = json.loads(path.read_text())
+        return Pools(**d)
+
+    def _by_bin(self, items: list, d: float, min_n: int = 8) -> list:
+        b = _bin(d)
+        same = [it for it in items if _bin(it[0]) == b]
+        return same if len(same) >= min_n else items
+
+    def laser_error(self, d: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        if len(self.laser_tp) >= 20:
+            items = self._by_bin(self.laser_tp, d)
+            _, e, c = items[int(rng.integers(len(items)))]
+            return np.asarray(e), np.asarray(c)
+        C = np.diag(np.asarray(ASSUMED["laser_sigma"]) ** 2) * (0.5 + 0.5 * d / 3.0)
+        return rng.multivariate_normal(np.zeros(3), C), C
+
+    def laser_p_detect(self, d: float, yaw: float) -> float:
+        if len(self.laser_recall) >= 20:
+            items = [(a, c) for a, y, c in self.laser_recall if abs(y) <= math.radians(30.0)]
+            sel = self._by_bin(items, d)
+            return float(np.mean([c for _, c in sel]))
+        return float(ASSUMED["laser_recall"])
+
+    def camera_error(self, d: float, rng: np.random.Generator
+                     ) -> tuple[np.ndarray, np.ndarray, float]:
+        """Peak error, its covariance and the box-width ratio of one measured detection."""
+        if len(self.camera_tp) >= 20:
+            items = self._by_bin(self.camera_tp, d)
+            _, e, c, r = items[int(rng.integers(len(items)))]
+            return np.asarray(e), np.asarray(c), float(r)
+        C = np.eye(2) * float(ASSUMED["camera_sigma_px"]) ** 2
+        r = float(np.exp(rng.normal(0.0, float(ASSUMED["camera_width_ratio_log_sigma"]))))
+        return rng.multivariate_normal(np.zeros(2), C), C, r
+
+    def width_ratios(self) -> np.ndarray:
+        return np.array([it[3] for it in self.camera_tp if np.isfinite(it[3])], dtype=float)
+
+    def size_gate(self) -> tuple[float, float]:
+        """(size_ratio, size_gate) fitted on the measured true detections: the median
+        ratio and 1.25 × the 99.5 % quantile of |ln(r / median)| (floor 0.15)."""
+        r = self.width_ratios()
+        if r.size < 20:
+            return 1.0, 0.3
+        med = float(np.median(r))
+        q = float(np.quantile(np.abs(np.log(r / med)), 0.995))
+        return med, max(0.15, 1.25 * q)
+
+    def camera_p_detect(self, d: float) -> float:
+        if len(self.camera_recall) >= 20:
+            sel = self._by_bin([(a, c) for a, c in self.camera_recall], d)
+            return float(np.mean([c for _, c in sel]))
+        return float(ASSUMED["camera_recall"])
+
+    def fp_laser_cov(self, rng: np.random.Generator) -> np.ndarray:
+        src = [it[1] for it in self.laser_fp] or [it[2] for it in self.laser_tp]
+        if src:
+            return np.asarray(src[int(rng.integers(len(src)))])
+        return np.diag(np.asarray(ASSUMED["laser_sigma"]) ** 2)
+
+    def fp_camera_cov(self, rng: np.random.Generator) -> np.ndarray:
+        src = [it[1] for it in self.camera_fp] or [it[2] for it in self.camera_tp]
+        if src:
+            return np.asarray(src[int(rng.integers(len(src)))])
+        return np.eye(2) * float(ASSUMED["camera_sigma_px"]) ** 2
+
+
+# --------------------------------------------------------------------------- statistical
+
+
+def _perturbed_calibration(cal: Calibration, rng: np.random.Generator) -> Calibration:
+    """A vehicle whose true mounting/optics differ from the file by its stated covariance."""
+    xyz = rng.multivariate_normal(cal.laser_T_camera, cal.laser_T_camera_cov)
+    intr = cal.intrinsics
+    K = intr.K.copy()
+    D = np.asarray(intr.D, dtype=float).copy()
+    if intr.K_std is not None:
+        K[0, 0] += rng.normal(0, intr.K_std[0, 0])
+        K[1, 1] += rng.normal(0, intr.K_std[1, 1])
+        K[0, 2] += rng.normal(0, intr.K_std[0, 2])
+        K[1, 2] += rng.normal(0, intr.K_std[1, 2])
+    if intr.D_std is not None:
+        D = D + rng.normal(0, 1, D.size) * np.asarray(intr.D_std, dtype=float)[: D.size]
+    intr2 = CameraIntrinsics(width=intr.width, height=intr.height, K=K, D=D)
+    return replace(cal, laser_T_camera=xyz, intrinsics=intr2)
+
+
+def _place(rng: np.random.Generator, taken: list[np.ndarray], dist: tuple[float, float],
+           bearing_deg: tuple[float, float], yaw_deg: tuple[float, float],
+           clearance: float = 1.3) -> np.ndarray | None:
+    """A floor object pose in the laser frame, at least ``clearance`` from all others."""
+    for _ in range(50):
+        d = rng.uniform(*dist)
+        b = math.radians(rng.uniform(*bearing_deg))
+        p = np.array([d * math.cos(b), d * math.sin(b), math.radians(rng.uniform(*yaw_deg))])
+        if all(np.hypot(*(p[:2] - q[:2])) >= clearance for q in taken):
+            taken.append(p)
+            return p
+    return None
+
+
+def statistical_scene(i: int, cal: Calibration, true_cal: Calibration, pools: Pools,
+                      cc: CampaignConfig, fc: FusionConfig) -> Tally:
+    rng = np.random.default_rng([cc.seed, 11, i])
+    taken: list[np.ndarray] = []
+    n_p = int(rng.integers(0, 3))
+    truth = [p for p in (_place(rng, taken, cc.distance, cc.bearing_deg, cc.yaw_deg)
+                         for _ in range(n_p)) if p is not None]
+    truth_a = np.array(truth).reshape(-1, 3)
+    # distractors that fool one sensor each, like the scenario generator's (1–8 m, ±50°)
+    fool_l = [p for p in (_place(rng, taken, (1.0, 8.0), (-50, 50), (-35, 35), cc.clearance_m)
+                          for _ in range(int(rng.integers(1, 3)))) if p is not None]
+    fool_c = [p for p in (_place(rng, taken, (1.0, 8.0), (-50, 50), (-35, 35), cc.clearance_m)
+                          for _ in range(int(rng.integers(1, 3)))) if p is not None]
+    v, w, dt = _draw_motion(rng, cc)
+    t_c = T0 + int(round(dt * 1e9))
+    vl = true_cal.vehicle_T_laser_pose
+    lasers: list[LaserIdentification] = []
+    for p in truth_a:
+        d = float(np.hypot(p[0], p[1]))
+        if rng.random() < pools.laser_p_detect(d, p[2]):
+            e, C = pools.laser_error(d, rng)
+            lasers.append(laser_id(p + e, C, None, T0))
+    for p in fool_l:
+        lasers.append(laser_id(p, pools.fp_laser_cov(rng), None, T0))
+    if pools.laser_fp:  # plus one recorded false positive of the real identifier
+        pose, C = pools.laser_fp[int(rng.integers(len(pools.laser_fp)))]
+        if all(np.hypot(pose[0] - q[0], pose[1] - q[1]) >= 1.0 for q in truth_a):
+            lasers.append(laser_id(pose, C, None, T0))
+    cams: list[CameraIdentification] = []
+    n_cfp = 0
+    tc = at_camera(truth_a, vl, v, w, dt)
+    in_view = face_in_view(tc, true_cal, fc) if len(tc) else np.zeros(0, dtype=bool)
+    cam_found = np.zeros(len(tc), dtype=bool)
+    for k, (p, vis) in enumerate(zip(tc, in_view, strict=True)):
+        d = float(np.hypot(p[0], p[1]))
+        if vis and rng.random() < pools.camera_p_detect(d):
+            cam_found[k] = True
+            uv, z = true_pixel(true_cal, [p[:2]])
+            e, C, r = pools.camera_error(d, rng)
+            w_exp = float(expected_face_width_px(p[None, :], true_cal, fc)[0])
+            r *= w_exp / (true_cal.intrinsics.K[0, 0] * 0.8 / z[0])  # yawed face → narrower
+            cams.append(camera_id(uv[0] + e, z[0], true_cal, C, None, t_c, width_ratio=r))
+    fc_a = at_camera(np.array(fool_c).reshape(-1, 3), vl, v, w, dt)
+    for p in fc_a:
+        uv, z = true_pixel(true_cal, [p[:2]])
+        if z[0] > 0.3 and 0 <= uv[0, 0] < true_cal.intrinsics.width and \
+                0 <= uv[0, 1] < true_cal.intrinsics.height:
+            C = pools.fp_camera_cov(rng)
+            e = rng.multivariate_normal(np.zeros(2), C)
+            # a pallet-like object of roughly pallet size: measured ratio × ±20 % (assumed)
+            r = pools.camera_error(3.0, rng)[2] * float(np.exp(rng.normal(0.0, 0.2)))
+            cams.append(camera_id(uv[0] + e, z[0], true_cal, C, None, t_c, width_ratio=r))
+            n_cfp += 1
+    if pools.camera_fp:  # plus one recorded false positive of the real camera identifier
+        peak, C, bb = pools.camera_fp[int(rng.integers(len(pools.camera_fp)))]
+        cams.append(CameraIdentification(bbox=tuple(bb), peak=(peak[0], peak[1]),
+                                         covariance=C, score=1.0, accepted=True))
+        n_cfp += 1
+    fused = fuse(lasers, cams, cal, T0, t_c, odometry=_odometry(v, w, rng, fc), config=fc)
+    t = evaluate(fused, truth_a, in_view, cc, tag=f"stat-{i}", cam_found=cam_found)
+    t.camera_fp += n_cfp
+    return t
+
+
+def run_statistical(cc: CampaignConfig, pools: Pools, cal: Calibration, fc: FusionConfig,
+                    progress: Callable[[int], None] | None = None) -> Tally:
+    total = Tally()
+    true_cal = cal
+    for i in range(cc.scenes):
+        if i % cc.scenes_per_vehicle == 0:
+            true_cal = _perturbed_calibration(cal, np.random.default_rng([cc.seed, 12, i]))
+        total.add(statistical_scene(i, cal, true_cal, pools, cc, fc))
+        if progress and (i + 1) % 500 == 0:
+            progress(i + 1)
+    return total
+
+
+def separation_study(cc: CampaignConfig, pools: Pools, cal: Calibration, fc: FusionConfig,
+                     seps: tuple[float, ...] = (0.1, 0.2, 0.3, 0.5, 0.8, 1.2)
+                     ) -> dict[str, Any]:
+    """How far apart must a laser-fooling and a camera-fooling object be for the pair not to
+    be confirmed? The camera-fooling object's scan-plane point is placed ``s`` metres from
+    the laser false positive in a random floor direction; static vehicle, nominal rig."""
+    out = {}
+    for s in seps:
+        rng = np.random.default_rng([cc.seed, 31, int(s * 1000)])
+        conf = 0
+        for _ in range(cc.separation_trials):
+            d = rng.uniform(1.5, 5.0)
+            b = math.radians(rng.uniform(-12, 12))
+            p = np.array([d * math.cos(b), d * math.sin(b), math.radians(rng.uniform(-30, 30))])
+            a = rng.uniform(0, 2 * math.pi)
+            q = p[:2] + s * np.array([math.cos(a), math.sin(a)])
+            uv, z = true_pixel(cal, [q])
+            if z[0] <= 0.3:
+                continue
+            C = pools.fp_camera_cov(rng)
+            r = pools.camera_error(3.0, rng)[2] * float(np.exp(rng.normal(0.0, 0.2)))
+            cam = camera_id(uv[0] + rng.multivariate_normal(np.zeros(2), C), z[0], cal, C, None,
+                            width_ratio=r)
+            f = fuse([laser_id(p, pools.fp_laser_cov(rng), None)], [cam], cal, 0, 0,
+                     config=fc)[0]
+            conf += f.confirmed
+        out[f"{s:.1f}"] = conf / cc.separation_trials
+    return {"what": "share of laser-fooling / camera-fooling object pairs confirmed, by the "
+                    "floor distance between them (m)", "confirmed_share": out}
+
+
+# --------------------------------------------------------------------------- rendered
+
+
+@dataclass
+class RenderedRecord:
+    """What the identifiers said in one rendered scene, to re-fuse with other configs."""
+
+    lasers: list[LaserIdentification]
+    cams: list[CameraIdentification]
+    t_l: int
+    t_c: int
+    motion: Motion
+    truth: np.ndarray
+    in_view: np.ndarray
+    tag: str
+    cam_found: np.ndarray
+
+    def evaluate(self, cal: Calibration, cc: CampaignConfig, fc: FusionConfig) -> Tally:
+        fused = fuse(self.lasers, self.cams, cal, self.t_l, self.t_c, odometry=self.motion,
+                     config=fc)
+        t = evaluate(fused, self.truth, self.in_view, cc, tag=self.tag, cam_found=self.cam_found)
+        t.camera_fp += int(sum(c.accepted for c in self.cams)) - int(self.cam_found.sum())
+        return t
+
+
+def _rendered_inputs(i: int, cal: Calibration, cc: CampaignConfig,
+                     cache: Path | None = None) -> tuple[np.random.Generator, tuple, Any, dict]:
+    """Scene i of the rendered tier: (rng, (v, ω, δt), capture, ground truth).
+
+    The capture (scan + image) is seeded, so caching it (pickle under ``cache``) changes
+    nothing but the time: rendering is the expensive part.
+    """
+    import pickle
+
+    from forksight.sim.capture import capture, ground_truth
+    from forksight.sim.rig import Rig
+    from forksight.sim.scenarios import random_scenario
+
+    rng = np.random.default_rng([cc.seed, 21, i])
+    v, w, dt = _draw_motion(rng, cc)
+    sig = np.sqrt(np.diag(cal.laser_T_camera_cov))
+    cam_xyzrpy = Rig().camera_xyzrpy + rng.normal(0.0, 1.0, 6) * sig
+    f = cache / f"fusion_s{cc.seed}_{i}.pkl" if cache is not None else None
+    if f is not None and f.exists():
+        import cv2
+
+        png, scans, gt = pickle.loads(f.read_bytes())
+        image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+        return rng, (v, w, dt), _Cached(scans, _Render(image)), gt
+    scn = random_scenario(cc.seed * 1_000_003 + i, n_pallets=(0, 2), distance=cc.distance,
+                          yaw_deg=cc.yaw_deg, bearing_deg=cc.bearing_deg, distractors=True,
+                          velocity=(v, w), asynchrony_s=dt)
+    scn.rig = Rig(camera_xyzrpy=cam_xyzrpy)
+    cap = capture(scn, n_scans=1, image=True)
+    if cap.render is None:
+        raise RuntimeError(f"rendering failed: {cap.image_error}")
+    gt = ground_truth(scn, cap)
+    if f is not None:
+        import cv2
+
+        f.parent.mkdir(parents=True, exist_ok=True)
+        png = cv2.imencode(".png", cap.render.image)[1].tobytes()  # lossless
+        f.write_bytes(pickle.dumps((png, cap.scans, gt)))
+    return rng, (v, w, dt), cap, gt
+
+
+@dataclass
+class _Render:
+    image: np.ndarray
+
+
+@dataclass
+class _Cached:
+    scans: list
+    render: _Render
+
+
+def prerender(cc: CampaignConfig, cache: Path, progress: Callable[[int], None] | None = None
+              ) -> None:
+    """Fill the capture cache of the rendered tier (no identifier needed)."""
+    cal = default_calibration()
+    for i in range(cc.rendered):
+        _rendered_inputs(i, cal, cc, cache)
+        if progress:
+            progress(i + 1)
+
+
+def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfig,
+                   camera: Any, pools: Pools, examples: list | None = None,
+                   records: list | None = None, cache: Path | None = None) -> Tally:
+    """One full simulated scene through the real identifiers; feeds the pools."""
+    from services.laser.identifier import identify
+
+    rng, (v, w, dt), cap, gt = _rendered_inputs(i, cal, cc, cache)
+    scan = cap.scans[0]
+    t_c = int(gt["image"]["t_ns"])
+    lasers = identify(cap.scans, cal.pallet_profile)
+    cams = camera.identify(cap.render.image)
+    motion = _odometry(v, w, rng, fc)
+    fused = fuse(lasers, cams, cal, scan.t_ns, t_c, odometry=motion, config=fc)
+    truth = np.array([[p["laser"]["x"], p["laser"]["y"], p["laser"]["theta"]]
+                      for p in gt["pallets"]]).reshape(-1, 3)
+    cam_truth = [p.get("camera") or {} for p in gt["pallets"]]
+    tcam = at_camera(truth, cal.vehicle_T_laser_pose, v, w, dt)
+    fiv = face_in_view(tcam, cal, fc) if len(tcam) else np.zeros(0, dtype=bool)
+    in_view = np.array([bool(c.get("visible")) for c in cam_truth], dtype=bool) & fiv
+    # camera ids ↔ truth (accepted ids; peaks already corrected by the camera module)
+    used: set[int] = set()
+    cam_found = np.zeros(len(truth), dtype=bool)
+    for k, ct in enumerate(cam_truth):
+        sp, bb = ct.get("scanplane_center_px"), ct.get("bbox")
+        if not in_view[k] or sp is None or bb is None:
+            continue
+        tol = max(0.25 * (bb[2] - bb[0]), 8.0)
+        best, bd = -1, tol
+        for j, c in enumerate(cams):
+            dd = math.hypot(c.peak[0] - sp[0], c.peak[1] - sp[1])
+            if c.accepted and j not in used and dd < bd:
+                best, bd = j, dd
+        d = float(np.hypot(*truth[k, :2]))
+        pools.camera_recall.append((d, best >= 0))
+        if best >= 0:
+            used.add(best)
+            cam_found[k] = True
+            c = cams[best]
+            w_exp = float(expected_face_width_px(tcam[k:k + 1], cal, fc)[0])
+            pools.camera_tp.append((d, [c.peak[0] - sp[0], c.peak[1] - sp[1]], c.covariance,
+                                    (c.bbox[2] - c.bbox[0]) / w_exp))
+    t = evaluate(fused, truth, in_view, cc, tag=f"rendered-{i}", cam_found=cam_found)
+    for j, c in enumerate(cams):
+        if c.accepted and j not in used:
+            pools.camera_fp.append(([c.peak[0], c.peak[1]], c.covariance, list(c.bbox)))
+            t.camera_fp += 1
+    if records is not None:
+        records.append(RenderedRecord(lasers, cams, scan.t_ns, t_c, motion, truth, in_view,
+                                      f"rendered-{i}", cam_found))
+    if examples is not None and len(examples) < 4 and any(f.visible for f in fused) and (
+            t.confirmed or t.laser_fp):
+        examples.append((i, cap.render.image, fused))
+    # pools: laser
+    for li in lasers:
+        k = _match_truth(li.pose, truth, cc)
+        if k < 0:
+            pools.laser_fp.append((li.pose.tolist(), li.covariance))
+        else:
+            e = li.pose - truth[k]
+            e[2] = wrap_angle(e[2])
+            pools.laser_tp.append((float(np.hypot(*truth[k, :2])), e.tolist(), li.covariance))
+    for k, p in enumerate(truth):
+        if in_view[k] or abs(math.atan2(p[1], p[0])) < math.radians(20):
+            found = any(_match_truth(li.pose, truth[k:k + 1], cc) == 0 for li in lasers)
+            pools.laser_recall.append((float(np.hypot(*p[:2])), float(p[2]), found))
+    pools.scenes += 1
+    return t
+
+
+def run_rendered(cc: CampaignConfig, cal: Calibration, fc: FusionConfig, pools: Pools,
+                 progress: Callable[[int], None] | None = None,
+                 examples: list | None = None, records: list | None = None,
+                 camera_model: str | None = None, cache: Path | None = None) -> Tally:
+    from services.camera.identifier import CameraIdentifier
+
+    camera = CameraIdentifier.load(camera_model) if camera_model else CameraIdentifier.load()
+    total = Tally()
+    pools.source = "rendered"
+    for i in range(cc.rendered):
+        total.add(rendered_scene(i, cal, cc, fc, camera, pools, examples, records, cache))
+        if progress:
+            progress(i + 1)
+    return total
+
+
+# --------------------------------------------------------------------------- safety
+
+
+def measured_id_cov(pools: Pools) -> Callable[[float], np.ndarray] | None:
+    """Empirical covariance of the real laser identifier's pose errors by distance bin (the
+    rendered tier), for the safety campaign; None without pools."""
+    if len(pools.laser_tp) < 20:
+        return None
+    d = np.array([it[0] for it in pools.laser_tp])
+    e = np.array([it[1] for it in pools.laser_tp])
+    every = np.cov(e.T) + np.diag([1e-8, 1e-8, 1e-8])
+
+    def f(dist: float) -> np.ndarray:
+        sel = np.array([_bin(x) == _bin(dist) for x in d])
+        if sel.sum() >= 15:
+            return np.cov(e[sel].T) + np.diag([1e-8, 1e-8, 1e-8])
+        return every
+
+    return f
+
+
+def _safety_from_file(doc_dir: Path) -> dict[str, Any]:
+    """The safety engineer's own campaign result (docs/qualification/safety*.json)."""
+    out: dict[str, Any] = {}
+    for path in sorted(doc_dir.glob("safety*.json")):
+        try:
+            d = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        grid = d.get("grid", d) if isinstance(d, dict) else {}
+        imp = d.get("impact", d) if isinstance(d, dict) else {}
+        if out.get("p_excess_max") is None and isinstance(grid, dict) and "p_excess_max" in grid:
+            out["p_excess_max"] = grid["p_excess_max"]
+            out["p_excess_source"] = f"{path} (services.safety.qualify.p_excess_grid, "\
+                                     f"{grid.get('n_cases')} cases × {grid.get('n_mc')} MC)"
+        if out.get("pick_impact_rate") is None and isinstance(imp, dict) and \
+                "pick_impact_rate" in imp:
+            out["pick_impact_rate"] = imp["pick_impact_rate"]
+            out["pick_impact_source"] = (f"{path} (services.safety.qualify."
+                                         f"simulated_pick_impact_rate, {imp.get('trials')} "
+                                         f"trials, {imp.get('pick')} PICK, "
+                                         f"{imp.get('impacts_among_pick')} impacts)")
+    return out
+
+
+def safety_metrics(pools: Pools | None = None, seed: int = 0, recompute: int = 0,
+                   doc_dir: Path = Path("docs/qualification")) -> dict[str, Any]:
+    """p_excess_max and pick_impact_rate belong to services/safety. By default they are read
+    from its own campaign result; with ``recompute`` > 0 its functions are re-run here with
+    the laser identifier's *measured* error covariance (rendered-tier pools) and
+    ``recompute`` Monte-Carlo samples per grid case / simulated picks."""
+    out: dict[str, Any] = {"p_excess_max": None, "pick_impact_rate": None}
+    if recompute <= 0:
+        out.update(_safety_from_file(doc_dir))
+        if out["p_excess_max"] is None or out["pick_impact_rate"] is None:
+            out["safety_reason"] = (f"no services/safety campaign result in {doc_dir}/"
+                                    "safety*.json (run with --safety-recompute N)")
+        return out
+    try:
+        from services.safety import qualify as sq
+    except ImportError as exc:
+        out["safety_reason"] = f"services.safety.qualify not importable: {exc}"
+        return out
+    id_cov = measured_id_cov(pools) if pools is not None else None
+    kw = {"id_cov": id_cov} if id_cov is not None else {}
+    out["safety_id_cov"] = ("measured laser-identifier errors (rendered tier)" if id_cov
+                            else "services.safety default (assumed) identification covariance")
+    try:
+        g = sq.p_excess_grid(n_mc=recompute, seed=seed, **kw)
+        out["p_excess_max"] = g["p_excess_max"]
+        out["p_excess"] = {k: g[k] for k in ("n_cases", "n_mc", "p_excess_max_minus_2sigma",
+                                             "target", "passed") if k in g}
+    except Exception as exc:  # noqa: BLE001 — reported, not hidden
+        out["p_excess_reason"] = f"{type(exc).__name__}: {exc}"
+    try:
+        r = sq.simulated_pick_impact_rate(n=recompute, seed=seed, **kw)
+        out["pick_impact_rate"] = r["pick_impact_rate"]
+        out["pick_impact"] = {k: v for k, v in r.items() if k != "pick_impact_rate"}
+    except Exception as exc:  # noqa: BLE001
+        out["pick_impact_reason"] = f"{type(exc).__name__}: {exc}"
+    return out
+
+
+# --------------------------------------------------------------------------- campaign
+
+
+def pool_honesty(pools: Pools) -> dict[str, Any]:
+    """Mean NEES of the identifiers' reported covariances against their measured errors
+    (rendered tier): 3 (laser) and 2 (camera) when honest."""
+    out: dict[str, Any] = {}
+    for name, items in (("laser", pools.laser_tp), ("camera", pools.camera_tp)):
+        if len(items) >= 5:
+            E = np.array([it[1] for it in items], dtype=float)
+            C = np.array([it[2] for it in items], dtype=float)
+            ok, m, band = nees_consistent(E, C)
+            out[f"{name}_nees_mean"] = m
+            out[f"{name}_nees_consistent"] = ok
+            out[f"{name}_nees_band95"] = list(band)
+            out[f"{name}_error_rms"] = np.sqrt(np.mean(E**2, axis=0)).tolist()
+    return out
+
+
+def variant_configs(fc: FusionConfig, pools: Pools, depth_m: float) -> dict[str, Any]:
+    """The extensions, each alone on top of ``fc``: (config, description)."""
+    ratio, tol = pools.size_gate()
+    out: dict[str, Any] = {}
+    if fc.max_depth_ambiguity_m is None:
+        out["depth_gate"] = (replace(fc, max_depth_ambiguity_m=depth_m),
+                             f"depth-ambiguity gate ON ({depth_m} m)")
+    if fc.size_gate is None:
+        out["size_gate"] = (replace(fc, size_gate=tol, size_ratio=ratio),
+                            f"size gate ON (size_ratio {ratio:.3f}, |ln| tolerance {tol:.3f}, "
+                            "fitted on the pools' true detections)")
+    return out
+
+
+def run_campaign(cc: CampaignConfig, pools_path: Path | None = None,
+                 fc: FusionConfig | None = None, with_safety: bool = True,
+                 progress: Callable[[str], None] | None = None,
+                 examples: list | None = None, with_variants: bool = True,
+                 camera_model: str | None = None, depth_gate_m: float = 1.0,
+                 cache: Path | None = None, safety_recompute: int = 0) -> dict[str, Any]:
+    """The whole campaign as one JSON-able dict (plus ``_mhd`` raw distances for plots,
+    which the CLI strips before printing)."""
+    cal = default_calibration()
+    fc = fc or FusionConfig()
+    say = progress or (lambda s: None)
+    pools = Pools()
+    rendered = None
+    records: list[RenderedRecord] = []
+    t0 = time.perf_counter()
+    if cc.rendered > 0:
+        rendered = run_rendered(cc, cal, fc, pools, lambda k: say(f"rendered {k}/{cc.rendered}"),
+                                examples, records, camera_model, cache)
+        if pools_path is not None:
+            pools.save(pools_path)
+    elif pools_path is not None and pools_path.exists():
+        pools = Pools.load(pools_path)
+    t1 = time.perf_counter()
+    stat = run_statistical(cc, pools, cal, fc, lambda k: say(f"statistical {k}/{cc.scenes}"))
+    t2 = time.perf_counter()
+    sep = separation_study(cc, pools, cal, fc) if cc.separation_trials > 0 else None
+    variants: dict[str, Any] = {}
+    for name, (fv, what) in (variant_configs(fc, pools, depth_gate_m).items()
+                             if with_variants else []):
+        rv = Tally()
+        for r in records:
+            rv.add(r.evaluate(cal, cc, fv))
+        sv = run_statistical(cc, pools, cal, fv, lambda k, n=name: say(f"variant {n} {k}"))
+        variants[name] = {
+            "what": what, "config": asdict(fv),
+            "rendered": rv.summary() if records else None,
+            "statistical": sv.summary() if cc.scenes else None,
+            "separation_study": (separation_study(cc, pools, cal, fv)
+                                 if cc.separation_trials > 0 else None)}
+    both = Tally()
+    if rendered is not None:
+        both.add(rendered)
+    both.add(stat)
+    s = both.summary()
+    lo, hi = cc.envelope_dist
+    stat_what = ("identifier outputs drawn from the "
+                 + (f"rendered-tier pools ({pools.scenes} scenes)" if pools.source == "rendered"
+                    else "ASSUMED statistics (no pools)")
+                 + "; every scene has laser-fooling and camera-fooling objects, asynchrony "
+                   "and a per-vehicle calibration error")
+    res: dict[str, Any] = {
+        "scenes": s["scenes"],
+        "pallets_in_envelope": s["pallets_in_envelope"],
+        "confirmed_ratio": s["confirmed_ratio"],
+        "confirmed_false": s["confirmed_false"],
+        "targets": {"confirmed_ratio_min": 0.95, "confirmed_false_max": 0,
+                    "envelope": f"{lo}-{hi} m, |yaw| <= {cc.envelope_yaw_deg} deg, face in view"},
+        "tiers": {
+            "rendered": ({"what": "ray-cast scans + rendered images through the real laser and "
+                                  "camera identifiers", **rendered.summary(),
+                          "seconds": round(t1 - t0, 1)} if rendered else None),
+            "statistical": ({"what": stat_what, **stat.summary(), "seconds": round(t2 - t1, 1)}
+                            if cc.scenes else None),
+        },
+        "separation_study": sep,
+        "variants": variants,
+        "pools": {"source": pools.source, "scenes": pools.scenes,
+                  "laser_true": len(pools.laser_tp), "laser_false": len(pools.laser_fp),
+                  "camera_true": len(pools.camera_tp), "camera_false": len(pools.camera_fp),
+                  "camera_width_ratio_median": (float(np.median(pools.width_ratios()))
+                                                if pools.width_ratios().size else None),
+                  **pool_honesty(pools),
+                  **({"assumed": ASSUMED} if pools.source == "assumed" else {})},
+        "config": {"campaign": asdict(cc), "fusion": asdict(fc)},
+        "_mhd": {"rendered": rendered.true_pair_mhd if rendered else [],
+                 "statistical": stat.true_pair_mhd},
+    }
+    if with_safety:
+        say("safety figures (services.safety)")
+        res.update(safety_metrics(pools, cc.seed, safety_recompute))
+    return res
+
+
+def _pct(x: float | None) -> str:
+    return "—" if x is None else f"{100 * x:.2f} %"
+
+
+def markdown_report(res: dict[str, Any]) -> str:
+    """The qualification table as Markdown (docs/qualification/fusion.md is generated)."""
+    L = ["# Fusion qualification (issue 6, thesis §5.3–5.4)", "",
+         "Generated by `forksight qualify fusion` — do not edit by hand; the JSON next to this "
+         "file holds every number.", "",
+         f"Targets: {res['targets']['envelope']}: ≥ 95 % confirmed; 0 confirmed false "
+         "positives, with distractors that fool one sensor and laser–camera asynchrony up to "
+         "100 ms at up to 1 m/s.", "",
+         "| tier | what was measured | scenes | pallets in envelope | confirmed | laser found "
+         "| confirmed given laser | confirmed given both found | confirmed false | laser FPs "
+         "| camera FPs |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = [(k, v) for k, v in res["tiers"].items() if v]
+    for vn, var in res.get("variants", {}).items():
+        for tier in ("rendered", "statistical"):
+            if var.get(tier):
+                rows.append((f"{tier} + {vn}", {**var[tier], "what": var["what"]}))
+    for name, t in rows:
+        L.append(f"| {name} | {t['what']} | {t['scenes']} | {t['pallets_in_envelope']} | "
+                 f"{_pct(t['confirmed_ratio'])} | {_pct(t['laser_found_ratio'])} | "
+                 f"{_pct(t['confirmed_ratio_given_laser'])} | "
+                 f"{_pct(t.get('confirmed_ratio_given_both'))} | **{t['confirmed_false']}** | "
+                 f"{t['laser_false_positives']} | {t['camera_false_positives']} |")
+    L += ["", f"Headline (all tiers, default configuration): {res['scenes']} scenes, "
+          f"{res['pallets_in_envelope']} pallets in the envelope, confirmed "
+          f"{_pct(res['confirmed_ratio'])}, confirmed false positives "
+          f"**{res['confirmed_false']}**.", ""]
+    bins = [_bin(0.5 * (a + b)) for a, b in zip(DIST_BINS[:-1], DIST_BINS[1:], strict=True)]
+    L += ["## Confirmed share by distance (pallets with the face in view, |yaw| ≤ 30°)", "",
+          "| tier | " + " | ".join(f"{b} m" for b in bins) + " |", "|---|" + "---|" * len(bins)]
+    for name, t in rows:
+        bd = t["by_distance"]
+        cells = [f"{_pct(bd[b]['confirmed_ratio'])} (n={bd[b]['pallets']})" if b in bd else "—"
+                 for b in bins]
+        L.append(f"| {name} | " + " | ".join(cells) + " |")
+    for name, t in rows:
+        m = t.get("true_laser_min_mahalanobis")
+        if m:
+            L.append(f"\n{name}: eq. 5.9 distance of true laser pallets to their nearest camera "
+                     f"identification: median {m['median']:.2f}, share < 3: "
+                     f"{_pct(m['share_below_3'])} (n={m['n']}).")
+    seps = [("default", res.get("separation_study"))] + [
+        (vn, var.get("separation_study")) for vn, var in res.get("variants", {}).items()]
+    for label, sep in seps:
+        if sep:
+            L += ["", f"## Separation study ({label})", "", sep["what"] + ":", "",
+                  "| separation (m) | " + " | ".join(sep["confirmed_share"]) + " |",
+                  "|---|" + "---|" * len(sep["confirmed_share"]),
+                  "| confirmed share | " + " | ".join(
+                      _pct(v) for v in sep["confirmed_share"].values()) + " |"]
+    L += ["", "## Safety figures (services/safety)", ""]
+    for key in ("p_excess_max", "pick_impact_rate"):
+        L.append(f"- `{key}`: {res.get(key)}")
+    for key in ("p_excess_source", "pick_impact_source", "safety_id_cov", "safety_reason",
+                "p_excess_reason", "pick_impact_reason"):
+        if res.get(key):
+            L.append(f"- {key}: {res[key]}")
+    p = res["pools"]
+    L += ["", "## Identifier statistics used by the statistical tier", "",
+          f"source: **{p['source']}** ({p['scenes']} rendered scenes): {p['laser_true']} true "
+          f"laser identifications, {p['laser_false']} laser false positives, "
+          f"{p['camera_true']} true camera identifications, {p['camera_false']} camera false "
+          "positives."]
+    for n in ("laser", "camera"):
+        if f"{n}_nees_mean" in p:
+            lo_, hi_ = p[f"{n}_nees_band95"]
+            L.append(f"\n{n} identifier: mean NEES of its reported covariance against the "
+                     f"measured errors {p[f'{n}_nees_mean']:.2f} (95 % band {lo_:.2f}–{hi_:.2f},"
+                     f" consistent: {p[f'{n}_nees_consistent']}), error RMS "
+                     f"{[round(v, 4) for v in p[f'{n}_error_rms']]}.")
+    if p.get("assumed"):
+        L.append(f"ASSUMED values: {p['assumed']}")
+    return "\n".join(L) + "\n"

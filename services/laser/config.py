@@ -1,0 +1,72 @@
+"""Every threshold of the laser identifier in one dataclass, defaulting to the thesis (§3.3.1).
+
+Dimensions of the pallet itself never live here: they come from the ``PalletProfile``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+from forksight.errors import InputError
+
+
+@dataclass(frozen=True)
+class LaserConfig:
+    # --- initialisation (thesis §3.3.1: mean of the ρ vectors, points beyond 7 m dropped)
+    max_range: float = 7.0
+    min_range: float = 0.05
+    min_valid_fraction: float = 0.5  # a beam is kept if it returned in ≥ this share of scans
+    # --- sensor noise (datasheet: ±2 cm range accuracy ≈ 2σ, 0.05° bearing; eq. 3.4)
+    sigma_rho: float = 0.010
+    sigma_phi_deg: float = 0.05
+    # --- clustering (half the fork opening, 11.4 cm for EPAL, when None)
+    cluster_threshold: float | None = None
+    max_cluster_extent: float = 0.75  # longer clusters (walls) cannot hold a face block
+    # --- LMedS segments and break points (Tavernini)
+    lmeds_pairs: int = 40
+    lmeds_inlier_k: float = 2.5  # inliers: |r| ≤ k · robust scale
+    split_min_points: int = 3
+    split_gain: float = 4.0  # split when two lines cut the residual this many times
+    split_max_depth: int = 3
+    min_segment_points: int = 3
+    # --- candidate blocks and triplets (14.5 cm ± 1/2 cm, 35 ± 2 cm, 8°)
+    length_slack: float = 0.015  # on top of tolerance and beam spacing
+    spacing_slack: float = 0.010
+    segment_direction_tol_deg: float = 30.0  # a single 3-8 point segment's angle is noisy
+    max_incidence_deg: float = 75.0  # face seen more grazing than this is not trusted
+    # --- frontal check and de-duplication
+    duplicate_distance: float = 0.10
+    duplicate_angle_deg: float = 5.0
+    # --- ROI and matching (1.0 × 1.4 m ROI, 20 cm association gate, eq. 3.13)
+    roi_width: float = 1.0
+    roi_depth: float = 1.4
+    association_gate: float = 0.20
+    outlier_sigma: float = 3.5  # Mahalanobis residual above which a point is not coupled
+    icp_iterations: int = 8
+    corner_margin: float = 0.01  # points this close to a model corner are not matched
+    min_match_grazing_deg: float = 0.0  # side faces are seen grazing and carry y: keep them
+    tolerance_scale: float = 1.0  # 1 = model end points vary over the profile's full tolerance
+    # --- quality and rejection ("no answer is better than a wrong answer")
+    min_coupled_points: int = 12
+    min_coupled_ratio: float = 0.80  # thesis Algorithm 4: coupled / ROI points
+    min_points_per_face_block: int = 2
+    max_residual_chi2: float = 2.5  # mean squared Mahalanobis residual of coupled points
+    min_expected_agreement: float = 0.80  # beams the model says hit a block that do
+    max_see_through: float = 0.10  # beams the model says hit a block that pass it
+    max_rear_through: int = 0  # beams passing where a rear block row must be (missing rows)
+    max_in_free_space: int = 2  # returns inside the pallet's free space (openings)
+    min_expected_grazing_deg: float = 20.0  # flatter hits smear (mixed pixels): not expected
+    edge_beam_margin_deg: float = 0.15  # beams this close to a block corner may be blends
+    max_sigma_xy: float = 0.015
+    max_sigma_theta_deg: float = 1.0
+    max_distance: float = 5.0  # thesis: 5 m maximum admissible distance (point density)
+    max_refine_shift: float = 0.15  # LM must not wander this far from its candidate
+    max_refine_turn_deg: float = 10.0
+    seed: int = 0  # LMedS random pairs
+
+    def with_(self, **kw: object) -> LaserConfig:
+        known = {f.name for f in fields(self)}
+        bad = sorted(set(kw) - known)
+        if bad:
+            raise InputError(f"unknown laser config field(s): {', '.join(bad)}")
+        return replace(self, **kw)  # type: ignore[arg-type]

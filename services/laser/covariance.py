@@ -1,0 +1,36 @@
+"""Covariance of the matched pose by Censi's closed form (thesis eq. 3.14–3.16).
+
+x̂ = argmin J(z, x) with J = Σ rᵢ²/σᵢ²; the implicit-function theorem gives
+∂x̂/∂z = −(∂²J/∂x²)⁻¹ ∂²J/∂z∂x (eq. 3.16) and cov(x̂) = (∂x̂/∂z) cov(z) (∂x̂/∂z)ᵀ
+(eq. 3.14–3.15). With Gauss–Newton second derivatives, ∂²J/∂x² = 2 Jxᵀ W Jx and
+∂²J/∂z∂x = 2 Jxᵀ W Jz. ``z`` holds every coupled point's range and bearing *and* the
+tolerance parameters of every block, so the model error shared by all the points on one
+block is counted once, not averaged away as if it were independent per point.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .matching import RayHits
+from .model import PalletModel
+
+
+def censi_covariance(hits: RayHits, variance: np.ndarray, sigma_rho: np.ndarray,
+                     sigma_phi: np.ndarray, model: PalletModel) -> np.ndarray:
+    """3×3 covariance of [x, y, θ] from the coupled points' hits (r = ρ − ρ_model)."""
+    Jx = -hits.d_pose  # ∂r/∂x
+    w = 1.0 / variance  # W: the weights actually used in the minimisation
+    H = Jx.T @ (w[:, None] * Jx)  # ½ ∂²J/∂x²
+    G = w[:, None] * Jx  # W Jx
+    s_laser = sigma_rho**2 + (hits.d_phi * sigma_phi) ** 2  # ∂r/∂ρ = 1, ∂r/∂φ = −∂ρ_m/∂φ
+    M = G.T @ (s_laser[:, None] * G)
+    # block tolerance terms: Jqᵀ G summed per block (∂r/∂q = −∂ρ_m/∂q)
+    blk = model.block[hits.edge]
+    JqG = np.zeros((model.n_blocks, 4, 3))
+    np.add.at(JqG, blk, -hits.d_q[:, :, None] * G[:, None, :])
+    qv = model.q_var.reshape(-1, 4)
+    M += np.einsum("bki,bk,bkj->ij", JqG, qv, JqG)
+    Hi = np.linalg.inv(H)
+    C = Hi @ M @ Hi  # eq. 3.14
+    return 0.5 * (C + C.T)

@@ -1,0 +1,278 @@
+"""The laser pallet identifier (thesis §3.3.1): initialisation, global candidate search,
+local model matching in each ROI, Censi covariance, and quality gates that reject any
+doubtful pallet ("no answer is better than a wrong answer")."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from forksight.formats import LaserScan
+from forksight.geometry import wrap_angle
+from forksight.messages import LaserIdentification, LaserQuality, Timestamp
+from forksight.profiles import PalletProfile, pallet_profile
+
+from .candidates import Candidate, find_triplets, frontal_check, refine_face, segment_arrays
+from .config import LaserConfig
+from .covariance import censi_covariance
+from .matching import MatchResult, first_hits, match, ray_cast_model, residual_variance
+from .model import PalletModel, pallet_model
+from .preprocess import PreparedScan, prepare
+from .segments import segment_scan
+
+
+@dataclass
+class Detection:
+    """One matched candidate, accepted or not, with everything the gates looked at."""
+
+    pose: np.ndarray
+    covariance: np.ndarray
+    accepted: bool
+    reasons: list[str]
+    quality: dict[str, float] = field(default_factory=dict)
+    candidate: np.ndarray | None = None
+
+
+def _roi(points: np.ndarray, pose: np.ndarray, profile: PalletProfile,
+         cfg: LaserConfig) -> np.ndarray:
+    """Indices of the points in the 1.0 × 1.4 m ROI centred on the candidate's footprint."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    d = points - pose[:2]
+    x = c * d[:, 0] + s * d[:, 1]
+    y = -s * d[:, 0] + c * d[:, 1]
+    xm = profile.depth / 2
+    return np.nonzero((np.abs(x - xm) <= cfg.roi_depth / 2) & (np.abs(y) <= cfg.roi_width / 2))[0]
+
+
+def _to_pallet(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    d = points - pose[:2]
+    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+
+
+def _rect_distance(p: np.ndarray, blocks: np.ndarray) -> np.ndarray:
+    """(n,) distance of each point to the nearest block rectangle (0 inside)."""
+    dx = np.maximum(np.abs(p[:, None, 0] - blocks[None, :, 0]) - blocks[None, :, 2] / 2, 0.0)
+    dy = np.maximum(np.abs(p[:, None, 1] - blocks[None, :, 1]) - blocks[None, :, 3] / 2, 0.0)
+    return np.hypot(dx, dy).min(axis=1)
+
+
+def profile_tol(model: PalletModel) -> tuple[float, float]:
+    """Per-side shrink (x, y) covering wear: position + half the size tolerance (3σ of the
+    uniform model), plus 5 mm for the beam footprint."""
+    sd = np.sqrt(model.q_var[:4] * 3.0)  # back to the ± tolerance
+    return float(sd[0] + sd[2] / 2 + 0.005), float(sd[1] + sd[3] / 2 + 0.005)
+
+
+def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
+                      cfg: LaserConfig) -> dict[str, float]:
+    """Compare the whole scan with what the model predicts at ``pose``: every beam the
+    model says hits a block (away from its corners) must return there; no return may lie
+    in the pallet's free space (openings, the gaps between rows)."""
+    # only the beams whose bearing crosses the pallet footprint can hit it (plus one on
+    # each side for the dropout test below)
+    x0, y0, x1, y1 = model.footprint
+    fp = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    fpl = fp @ np.array([[c, s], [-s, c]]) + pose[:2]
+    b = np.arctan2(fpl[:, 1], fpl[:, 0])
+    phi_all = prep.all_phi
+    if b.max() - b.min() < np.pi and np.all(np.hypot(fpl[:, 0], fpl[:, 1]) > 0.05):
+        i0 = max(int(np.searchsorted(phi_all, b.min())) - 2, 0)
+        i1 = min(int(np.searchsorted(phi_all, b.max())) + 2, phi_all.size)
+    else:
+        i0, i1 = 0, phi_all.size
+    phi = phi_all[i0:i1]
+    rho = prep.all_rho[i0:i1]
+    h = ray_cast_model(phi, pose, model)
+    hit = np.isfinite(h.rho)
+    rng_ = np.where(hit, h.rho, 0.0)
+    corner = 0.01 + rng_ * prep.increment * 1.5
+    along = np.minimum(h.lam, 1.0 - h.lam) * np.nan_to_num(h.edge_len)
+    # expected: the beam hits even a model shrunk by the wear tolerance (robust prediction)
+    tol = profile_tol(model)
+    robust_edge, _ = first_hits(phi, pose, model, ends=model.shrunk_ends(*tol))
+    # and not at grazing incidence, where the beam footprint smears along the surface
+    d_along = np.abs(h.d_phi) / np.maximum(rng_, 1e-9)  # |dρ/dφ|/ρ = cot(grazing angle)
+    grazing = d_along > 1.0 / np.tan(np.deg2rad(cfg.min_expected_grazing_deg))
+    expected = hit & (along > corner) & (robust_edge >= 0) & ~grazing
+    srho = cfg.sigma_rho / np.sqrt(prep.n_scans)
+    sphi = np.deg2rad(cfg.sigma_phi_deg) / np.sqrt(prep.n_scans)
+    var = residual_variance(h, np.full(phi.size, srho), np.full(phi.size, sphi), model)
+    tolr = cfg.outlier_sigma * np.sqrt(var) + 0.01
+    meas = np.where(np.isfinite(rho), rho, np.inf)
+    # an isolated missing return between two valid ones is a dropout, not a see-through
+    fin = np.isfinite(rho)
+    nb = np.zeros(fin.size, dtype=bool)
+    nb[1:-1] = fin[:-2] & fin[2:]
+    expected &= fin | ~nb
+    diff = meas - np.where(hit, h.rho, np.nan)
+    n_exp = int(expected.sum())
+    agree = expected & (np.abs(diff) <= tolr)
+    through = expected & (diff > tolr)
+    occl = expected & (diff < -tolr)
+    # returns inside the footprint but away from every block: something in the free space
+    valid = np.isfinite(rho)
+    pts = np.stack([rho[valid] * np.cos(phi[valid]), rho[valid] * np.sin(phi[valid])], axis=1)
+    pp = _to_pallet(pts, pose)
+    x0, y0, x1, y1 = model.footprint
+    inside = (pp[:, 0] > x0 + 0.03) & (pp[:, 0] < x1 - 0.03) & (pp[:, 1] > y0 + 0.03) \
+        & (pp[:, 1] < y1 - 0.03)
+    free = inside & (_rect_distance(pp, model.blocks) > 0.03)
+    if free.any():  # mixed pixels: blends on beams that graze a block corner are not objects
+        a_p, _ = model.endpoints()
+        corners = a_p @ np.array([[np.cos(pose[2]), np.sin(pose[2])],
+                                  [-np.sin(pose[2]), np.cos(pose[2])]]) + pose[:2]
+        cb = np.arctan2(corners[:, 1], corners[:, 0])
+        fb = phi[valid][free]
+        near = np.abs(wrap_angle(fb[:, None] - cb[None, :])).min(axis=1)
+        margin = prep.increment + np.deg2rad(cfg.edge_beam_margin_deg)
+        free[np.nonzero(free)[0][near <= margin]] = False
+    den = max(n_exp, 1)
+    ncol = model.n_columns
+    row = model.block[np.maximum(h.edge, 0)] // ncol
+    rear = expected & (row > 0)
+    # a rear row the model says is visible but which returns nothing where predicted
+    rows_missing = sum(int(((row == r) & expected).sum() > 0 and ((row == r) & agree).sum() == 0)
+                       for r in range(1, model.n_blocks // ncol))
+    return {"expected_beams": float(n_exp), "agreement": agree.sum() / den,
+            "see_through": through.sum() / den, "occluded": occl.sum() / den,
+            "in_free_space": float(free.sum()), "rear_expected": float(rear.sum()),
+            "rear_agree": float((rear & agree).sum()),
+            "rear_through": float((rear & through).sum()), "rows_missing": float(rows_missing)}
+
+
+def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfile,
+                       model: PalletModel, cfg: LaserConfig) -> Detection:
+    """ROI, model matching, Censi covariance and every quality gate for one candidate."""
+    roi = _roi(prep.points, cand.pose, profile, cfg)
+    reasons: list[str] = []
+    if roi.size < cfg.min_coupled_points:
+        return Detection(cand.pose, np.full((3, 3), np.nan), False, ["few ROI points"],
+                         {"roi_points": float(roi.size)}, cand.pose)
+    m: MatchResult = match(prep.rho[roi], prep.phi[roi], prep.sigma_rho[roi],
+                           prep.sigma_phi[roi], cand.pose, model, cfg.association_gate,
+                           cfg.outlier_sigma, cfg.icp_iterations,
+                           min_grazing_deg=cfg.min_match_grazing_deg, corner=cfg.corner_margin)
+    pose = m.pose.copy()
+    pose[2] = wrap_angle(pose[2])
+    n_c = int(m.coupled.size)
+    # Algorithm 4's coupled percentage, over the ROI points the model has to explain: those
+    # on the pallet footprint or in front of the model along their beam (background seen
+    # past the pallet's sides or behind it is not the pallet's business)
+    hr = ray_cast_model(prep.phi[roi], pose, model)
+    pr = _to_pallet(prep.points[roi], pose)
+    x0, y0, x1, y1 = model.footprint
+    on_fp = (pr[:, 0] >= x0 - 0.05) & (pr[:, 0] <= x1 + 0.05) & (pr[:, 1] >= y0 - 0.05) \
+        & (pr[:, 1] <= y1 + 0.05)
+    with np.errstate(invalid="ignore"):
+        in_front = np.isfinite(hr.rho) & (prep.rho[roi] < hr.rho - cfg.association_gate)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        along = np.minimum(hr.lam, 1.0 - hr.lam) * np.nan_to_num(hr.edge_len)
+        grazing = np.abs(hr.d_phi) / hr.rho > 1.0 / np.tan(np.deg2rad(cfg.min_expected_grazing_deg))
+    unsure = np.isfinite(hr.rho) & ((along < cfg.corner_margin) | grazing)  # mixed pixels
+    must = (on_fp | in_front) & ~unsure
+    must[m.coupled] = True
+    q: dict[str, float] = {"roi_points": float(roi.size), "n_points": float(n_c),
+                           "coupled_ratio": n_c / max(int(must.sum()), 1),
+                           "iterations": float(m.iterations)}
+    if n_c < cfg.min_coupled_points or not m.success:
+        return Detection(pose, np.full((3, 3), np.nan), False,
+                         ["few coupled points" if n_c < cfg.min_coupled_points else "LM failed"],
+                         q, cand.pose)
+    cov = censi_covariance(m.hits, m.variance, prep.sigma_rho[roi][m.coupled],
+                           prep.sigma_phi[roi][m.coupled], model)
+    chi2 = float(np.mean(m.residual**2 / m.variance))
+    q["residual_rms"] = float(np.sqrt(np.mean(m.residual**2)))
+    q["residual_chi2"] = chi2
+    face_edges = model.face[m.hits.edge]
+    face_blocks = model.block[m.hits.edge][face_edges]
+    per_block = np.bincount(face_blocks, minlength=len(profile.column_centers_y))
+    q["min_face_block_points"] = float(per_block[: len(profile.column_centers_y)].min())
+    q.update(model_consistency(prep, pose, model, cfg))
+    sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    q["sigma_x"], q["sigma_y"], q["sigma_theta"] = (float(v) for v in sig)
+    shift = float(np.hypot(*(pose[:2] - cand.pose[:2])))
+    turn = abs(float(wrap_angle(pose[2] - cand.pose[2])))
+    if q["coupled_ratio"] < cfg.min_coupled_ratio:
+        reasons.append("coupled ratio")
+    if q["min_face_block_points"] < cfg.min_points_per_face_block:
+        reasons.append("face block unseen")
+    if chi2 > cfg.max_residual_chi2:
+        reasons.append("residual")
+    if q["agreement"] < cfg.min_expected_agreement:
+        reasons.append("model agreement")
+    if q["see_through"] > cfg.max_see_through:
+        reasons.append("see-through")
+    if q["rear_through"] > cfg.max_rear_through:
+        reasons.append("rear rows see-through")
+    if q["in_free_space"] > cfg.max_in_free_space:
+        reasons.append("free space occupied")
+    if max(sig[0], sig[1]) > cfg.max_sigma_xy or sig[2] > np.deg2rad(cfg.max_sigma_theta_deg):
+        reasons.append("covariance")
+    if float(np.hypot(pose[0], pose[1])) > cfg.max_distance:
+        reasons.append("beyond working distance")
+    if shift > cfg.max_refine_shift or turn > np.deg2rad(cfg.max_refine_turn_deg):
+        reasons.append("refinement drift")
+    if not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(cov).min() <= 0:
+        reasons.append("covariance not positive")
+    return Detection(pose, cov, not reasons, reasons, q, cand.pose)
+
+
+def candidates(prep: PreparedScan, profile: PalletProfile, cfg: LaserConfig,
+               rng: np.random.Generator) -> list[Candidate]:
+    """Steps 2–5: clusters, LMedS segments, block-sized triplets, face refit, frontal check."""
+    thr = cfg.cluster_threshold
+    if thr is None:
+        lo, hi = profile.openings()[len(profile.openings()) // 2]
+        thr = 0.5 * (hi - lo)  # half the fork opening (11.4 cm for EPAL)
+    segs = segment_scan(prep.points, prep.sigma_rho, thr, cfg, rng)
+    if len(segs) < 3:
+        return []
+    sa = segment_arrays(segs, prep.increment)
+    trips = find_triplets(sa, profile, cfg)
+    floor = float(np.median(prep.sigma_rho)) if prep.sigma_rho.size else cfg.sigma_rho
+    cands = [c for t in trips
+             if (c := refine_face(prep.points, segs, t, profile, cfg, floor, rng)) is not None]
+    return frontal_check(cands, profile, cfg)
+
+
+def identify_prepared(prep: PreparedScan, profile: PalletProfile,
+                      cfg: LaserConfig) -> list[Detection]:
+    """Every candidate's detection (accepted or not), best accepted first, duplicates off."""
+    rng = np.random.default_rng(cfg.seed)
+    model = pallet_model(profile, cfg.tolerance_scale)
+    dets = [evaluate_candidate(prep, c, profile, model, cfg)
+            for c in candidates(prep, profile, cfg, rng)]
+    acc = sorted((d for d in dets if d.accepted), key=lambda d: d.quality["residual_chi2"])
+    kept: list[Detection] = []
+    for d in acc:  # two candidates that converged onto the same pallet
+        if all(np.hypot(*(d.pose[:2] - k.pose[:2])) > profile.width / 2 for k in kept):
+            kept.append(d)
+    return kept + [d for d in dets if not d.accepted]
+
+
+def identify(scans: Sequence[LaserScan], profile: PalletProfile | str = "epal",
+             config: LaserConfig | None = None) -> list[LaserIdentification]:
+    """Pallets in N consecutive scans (averaged), as messages in the laser frame."""
+    cfg = config or LaserConfig()
+    prof = pallet_profile(profile) if isinstance(profile, str) else profile
+    prep = prepare(scans, cfg)
+    out = []
+    last = scans[-1]
+    for d in identify_prepared(prep, prof, cfg):
+        if not d.accepted:
+            continue
+        q = d.quality
+        out.append(LaserIdentification(
+            agv=last.agv, frame_id=last.frame_id, timestamp=Timestamp.from_ns(last.t_ns),
+            x=float(d.pose[0]), y=float(d.pose[1]), theta=float(d.pose[2]),
+            covariance=d.covariance.tolist(), profile=prof.name,
+            quality=LaserQuality(n_points=int(q["n_points"]), coupled_ratio=q["coupled_ratio"],
+                                 residual_rms=q["residual_rms"], iterations=int(q["iterations"]),
+                                 residual_chi2=q["residual_chi2"], agreement=q["agreement"],
+                                 see_through=q["see_through"], n_scans=len(scans)),
+            scan_ids=[s.id for s in scans]))
+    return out

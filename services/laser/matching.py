@@ -1,0 +1,223 @@
+"""Local matching of the pallet model in the ROI (thesis §3.3.1, eq. 3.9–3.13).
+
+Each laser point is compared with the intersection of its own beam with the model edge it
+hits first (eq. 3.10–3.12): the residual is the range difference along the beam, and its
+variance propagates the point's range and bearing noise and the model tolerance of the
+edge's end points (eq. 3.9). Levenberg–Marquardt (scipy) minimises the Mahalanobis
+distances (eq. 3.13); the intersections move with the model inside the cost function and
+the beams are re-associated with the model edges between LM runs, as an ICP does. All
+beams × all edges are handled at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .model import PalletModel
+
+
+@dataclass
+class RayHits:
+    """Model edge each beam hits and the derivatives of that range."""
+
+    rho: np.ndarray  # (n,) predicted range, inf = beam misses the model
+    edge: np.ndarray  # (n,) edge index, −1 = miss
+    lam: np.ndarray  # (n,) position of the hit along the edge [0, 1]
+    d_pose: np.ndarray  # (n, 3) ∂ρ/∂[x, y, θ]
+    d_phi: np.ndarray  # (n,) ∂ρ/∂φ
+    d_q: np.ndarray  # (n, 4) ∂ρ/∂[cx, cy, depth, width] of the hit edge's block
+    edge_len: np.ndarray  # (n,) length of the hit edge
+
+
+def _rot(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s], [s, c]])
+
+
+def first_hits(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
+               margin: float = 0.0, ends: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(edge, ρ) of the first model edge facing the scanner that each beam crosses.
+
+    Beam u(φ) meets edge A→B at ρ = (A × B) / (u × (B − A)) with hit parameter
+    λ = (A × u) / (u × (B − A)) (eq. 3.11–3.12 in vector form); ``margin`` (m) extends
+    every edge at both ends.
+    """
+    R = _rot(pose[2])
+    a_p, b_p = model.ends if ends is None else ends
+    A = a_p @ R.T + pose[:2]
+    B = b_p @ R.T + pose[:2]
+    nl = model.normal @ R.T
+    ev = np.nonzero((nl * (A + B)).sum(axis=1) < 0)[0]  # outward normal faces the origin
+    A, B = A[ev], B[ev]
+    d = B - A
+    ln = np.hypot(d[:, 0], d[:, 1])
+    cu, su = np.cos(phi)[:, None], np.sin(phi)[:, None]
+    D = cu * d[None, :, 1] - su * d[None, :, 0]  # (n, E)
+    N = A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0]
+    Au = A[None, :, 0] * su - A[None, :, 1] * cu
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = N[None, :] / D
+        lam = Au / D
+    m = margin / ln[None, :]
+    rho = np.where((np.abs(D) > 1e-9) & (lam >= -m) & (lam <= 1.0 + m) & (rho > 0), rho, np.inf)
+    k = np.argmin(rho, axis=1)
+    rr = rho[np.arange(len(phi)), k]
+    hit = np.isfinite(rr)
+    return np.where(hit, ev[k], -1), rr
+
+
+def edge_hits(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
+              edge: np.ndarray) -> RayHits:
+    """Range of each beam's intersection with its given edge and its derivatives with
+    respect to the pose, the bearing and the edge's block tolerance parameters
+    (eq. 3.12 differentiated; the Jacobians feed eq. 3.5 and eq. 3.14). Written on
+    coordinate columns: this runs inside every LM evaluation."""
+    hit = edge >= 0
+    e = np.where(hit, edge, 0)
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    a_p, b_p = model.ends
+    ax_p, ay_p, bx_p, by_p = a_p[e, 0], a_p[e, 1], b_p[e, 0], b_p[e, 1]
+    rax, ray = c * ax_p - s * ay_p, s * ax_p + c * ay_p  # rotated, relative to t
+    rbx, rby = c * bx_p - s * by_p, s * bx_p + c * by_p
+    ax, ay, bx, by = rax + pose[0], ray + pose[1], rbx + pose[0], rby + pose[1]
+    ux, uy = np.cos(phi), np.sin(phi)
+    dx, dy = bx - ax, by - ay
+    D = ux * dy - uy * dx
+    D = np.where(hit & (np.abs(D) > 1e-12), D, 1e-12)
+    rho = (ax * by - ay * bx) / D
+    lam = (ax * uy - ay * ux) / D
+    # ∂N/∂A = (B_y, −B_x), ∂N/∂B = (−A_y, A_x), ∂D/∂A = (u_y, −u_x) = −∂D/∂B
+    gax, gay = (by - rho * uy) / D, (-bx + rho * ux) / D
+    gbx, gby = (-ay + rho * uy) / D, (ax - rho * ux) / D
+    d_phi = rho * (ux * dx + uy * dy) / D  # ∂D/∂φ = −u·d
+    d_th = -gax * ray + gay * rax - gbx * rby + gby * rbx
+    d_pose = np.column_stack([gax + gbx, gay + gby, d_th])
+    # gradients w.r.t. the pallet-frame end points (Rᵀ g), then ∂end/∂[cx, cy, depth, width]
+    pax, pay = c * gax + s * gay, -s * gax + c * gay
+    pbx, pby = c * gbx + s * gby, -s * gbx + c * gby
+    sa, sb = model.sign_a[e], model.sign_b[e]
+    d_q = np.column_stack([pax + pbx, pay + pby, 0.5 * (pax * sa[:, 0] + pbx * sb[:, 0]),
+                           0.5 * (pay * sa[:, 1] + pby * sb[:, 1])])
+    z = ~hit
+    rho = np.where(hit, rho, np.inf)
+    if z.any():
+        d_pose[z] = 0.0
+        d_q[z] = 0.0
+        d_phi = np.where(hit, d_phi, 0.0)
+    return RayHits(rho, np.where(hit, edge, -1), np.where(hit, lam, np.nan), d_pose, d_phi,
+                   d_q, np.where(hit, np.hypot(dx, dy), np.nan))
+
+
+def ray_cast_model(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
+                   margin: float = 0.0) -> RayHits:
+    """First hit of every beam on the model, with derivatives."""
+    edge, _ = first_hits(phi, pose, model, margin)
+    return edge_hits(phi, pose, model, edge)
+
+
+def residual_variance(h: RayHits, sigma_rho: np.ndarray, sigma_phi: np.ndarray,
+                      model: PalletModel) -> np.ndarray:
+    """σ² of ρ − ρ_model: range noise, bearing noise through the hit geometry and the
+    end-point tolerance of the hit edge (eq. 3.9 propagated with eq. 3.5)."""
+    qv = model.q_var[:4]  # same tolerance for every block
+    return sigma_rho**2 + (h.d_phi * sigma_phi) ** 2 + (h.d_q**2 * qv).sum(axis=1)
+
+
+@dataclass
+class MatchResult:
+    pose: np.ndarray
+    coupled: np.ndarray  # indices (into the ROI arrays) of the points used at the end
+    hits: RayHits
+    residual: np.ndarray  # ρ − ρ_model of the coupled points
+    variance: np.ndarray  # their σ²
+    iterations: int
+    success: bool
+
+
+def edge_range(phi: np.ndarray, pose: np.ndarray, model: PalletModel, edge: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """ρ of each beam's intersection with its (hit) edge and ∂ρ/∂pose only: the lean path
+    used inside LM (same algebra as ``edge_hits``)."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    a_p, b_p = model.ends
+    ax_p, ay_p, bx_p, by_p = a_p[edge, 0], a_p[edge, 1], b_p[edge, 0], b_p[edge, 1]
+    rax, ray = c * ax_p - s * ay_p, s * ax_p + c * ay_p
+    rbx, rby = c * bx_p - s * by_p, s * bx_p + c * by_p
+    ax, ay, bx, by = rax + pose[0], ray + pose[1], rbx + pose[0], rby + pose[1]
+    ux, uy = np.cos(phi), np.sin(phi)
+    D = ux * (by - ay) - uy * (bx - ax)
+    D = np.where(np.abs(D) > 1e-12, D, 1e-12)
+    rho = (ax * by - ay * bx) / D
+    gax, gay = (by - rho * uy) / D, (-bx + rho * ux) / D
+    gbx, gby = (-ay + rho * uy) / D, (ax - rho * ux) / D
+    d_th = -gax * ray + gay * rax - gbx * rby + gby * rbx
+    return rho, np.column_stack([gax + gbx, gay + gby, d_th])
+
+
+def _lm(rho: np.ndarray, phi: np.ndarray, sd: np.ndarray, edge: np.ndarray,
+        pose: np.ndarray, model: PalletModel) -> tuple[np.ndarray, int, bool]:
+    """LM on the Mahalanobis residuals (eq. 3.13) for a fixed association; the residual
+    σ are those of the current ICP iteration (re-weighted between iterations)."""
+    cache: dict[str, object] = {}
+
+    def ev(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if cache.get("x") is None or not np.array_equal(cache["x"], x):
+            r, J = edge_range(phi, x, model, edge)
+            cache.update(x=x.copy(), r=r, J=J)
+        return cache["r"], cache["J"]  # type: ignore[return-value]
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        return (rho - ev(x)[0]) / sd
+
+    def jac(x: np.ndarray) -> np.ndarray:
+        return -ev(x)[1] / sd[:, None]
+
+    sol = least_squares(fun, pose, jac=jac, method="lm", xtol=1e-6, ftol=1e-6,
+                        x_scale=np.array([0.05, 0.05, 0.05]), max_nfev=30)
+    return sol.x, int(sol.nfev), bool(sol.status > 0)
+
+
+def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np.ndarray,
+          pose0: np.ndarray, model: PalletModel, gate: float, outlier_sigma: float,
+          max_iter: int, margin: float = 0.0, min_grazing_deg: float = 0.0,
+          corner: float = 0.0) -> MatchResult:
+    """ICP-like loop: associate every beam with the edge it hits, keep the points within
+    ``gate`` metres (thesis: 20 cm) and, after the first pass, within ``outlier_sigma``
+    Mahalanobis distance; LM; repeat until the coupled set and association settle.
+    Hits flatter than ``min_grazing_deg`` are left out: there the range is so nonlinear in
+    the pose (and the beam footprint so smeared) that first-order weights would lie."""
+    cot_max = 1.0 / np.tan(np.deg2rad(min_grazing_deg)) if min_grazing_deg > 0 else np.inf
+    pose = np.asarray(pose0, dtype=float).copy()
+    total, success = 0, True
+    sel = np.zeros(0, dtype=int)
+    edge_sel = sel
+    for it in range(max_iter):
+        h = ray_cast_model(phi, pose, model, margin)
+        res = rho - h.rho
+        ok = np.isfinite(res) & (np.abs(res) <= gate)
+        with np.errstate(invalid="ignore"):
+            ok &= np.abs(h.d_phi) <= cot_max * np.where(np.isfinite(h.rho), h.rho, 0.0)
+            # near a corner the real (worn) block may put the beam on the other face
+            ok &= np.minimum(h.lam, 1.0 - h.lam) * np.nan_to_num(h.edge_len) >= corner
+        if it > 0:
+            sd = np.sqrt(residual_variance(h, sigma_rho, sigma_phi, model))
+            ok &= np.abs(res) <= outlier_sigma * sd
+        new = np.nonzero(ok)[0]
+        if it > 0 and np.array_equal(new, sel) and np.array_equal(h.edge[new], edge_sel):
+            break
+        sel, edge_sel = new, h.edge[new]
+        if sel.size < 4:
+            return MatchResult(pose, sel, edge_hits(phi[sel], pose, model, edge_sel),
+                               np.zeros(0), np.zeros(0), total, False)
+        hs = edge_hits(phi[sel], pose, model, edge_sel)
+        sd = np.sqrt(residual_variance(hs, sigma_rho[sel], sigma_phi[sel], model))
+        pose, nfev, success = _lm(rho[sel], phi[sel], sd, edge_sel, pose, model)
+        total += nfev
+    hs = edge_hits(phi[sel], pose, model, edge_sel)
+    res = rho[sel] - hs.rho
+    var = residual_variance(hs, sigma_rho[sel], sigma_phi[sel], model)
+    return MatchResult(pose, sel, hs, res, var, total, success)

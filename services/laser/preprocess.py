@@ -1,0 +1,68 @@
+"""Initialisation (thesis §3.3.1): average N consecutive scans, keep the working range, and
+give every point its polar→Cartesian covariance (eq. 3.4–3.8)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from forksight.errors import InputError
+from forksight.formats import LaserScan
+from forksight.uncertainty import polar_to_cartesian_cov
+
+from .config import LaserConfig
+
+
+@dataclass
+class PreparedScan:
+    """Valid, averaged returns in scan order. ``sigma_rho`` shrinks with √(scans averaged)."""
+
+    rho: np.ndarray  # (N,)
+    phi: np.ndarray  # (N,)
+    points: np.ndarray  # (N, 2) laser frame
+    cov: np.ndarray  # (N, 2, 2) eq. 3.8
+    sigma_rho: np.ndarray  # (N,)
+    sigma_phi: np.ndarray  # (N,)
+    beam: np.ndarray  # (N,) beam index in the full scan
+    all_phi: np.ndarray  # (B,) bearing of every beam
+    all_rho: np.ndarray  # (B,) averaged range of every beam, NaN = none / out of range
+    increment: float
+    n_scans: int
+
+
+def average_ranges(scans: Sequence[LaserScan], cfg: LaserConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Mean range per beam over the scans that returned (thesis: mean of the ρ vectors)."""
+    if not scans:
+        raise InputError("no scan given")
+    first = scans[0]
+    for k, s in enumerate(scans[1:], start=2):
+        if s.ranges.size != first.ranges.size or not np.isclose(s.start_angle, first.start_angle) \
+                or not np.isclose(s.end_angle, first.end_angle):
+            raise InputError(f"scan {k} ({s.id}): beams differ from scan 1; cannot average")
+    R = np.stack([np.asarray(s.ranges, dtype=float) for s in scans])
+    ok = np.isfinite(R) & (R > cfg.min_range) & (R <= cfg.max_range)
+    cnt = ok.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(ok, R, 0.0).sum(axis=0) / cnt
+    keep = cnt >= max(1, int(np.ceil(cfg.min_valid_fraction * len(scans))))
+    mean = np.where(keep, mean, np.nan)
+    return mean, cnt
+
+
+def prepare(scans: Sequence[LaserScan], cfg: LaserConfig) -> PreparedScan:
+    rho_all, cnt = average_ranges(scans, cfg)
+    first = scans[0]
+    phi_all = first.angles
+    ok = np.isfinite(rho_all)
+    rho = rho_all[ok]
+    phi = phi_all[ok]
+    n = cnt[ok].astype(float)
+    s_rho = cfg.sigma_rho / np.sqrt(n)  # averaging independent scans
+    s_phi = np.deg2rad(cfg.sigma_phi_deg) / np.sqrt(n)
+    pts = np.stack([rho * np.cos(phi), rho * np.sin(phi)], axis=1)
+    cov = polar_to_cartesian_cov(rho, phi, s_rho, s_phi)  # eq. 3.4–3.8
+    inc = (first.end_angle - first.start_angle) / max(first.ranges.size - 1, 1)
+    return PreparedScan(rho, phi, pts, cov, s_rho, s_phi, np.nonzero(ok)[0], phi_all, rho_all,
+                        float(inc), len(scans))

@@ -1,0 +1,290 @@
+"""Clusters and robust segments (thesis §3.3.1, Fig. 3.41–3.42).
+
+Points are clustered by the distance between consecutive returns; each cluster is fitted
+with Least Median of Squares (Rousseeuw 1984) over random point pairs, all pairs scored at
+once; a cluster that bends (front and side of a block) is split at the break point that
+minimises the summed total-least-squares residual of the two sides, computed for every
+break position at once from cumulative sums (Tavernini's break-point feature).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Segment:
+    """A fitted segment: ``members`` index the inlier points (PreparedScan order)."""
+
+    members: np.ndarray
+    centre: np.ndarray  # (2,) midpoint of the inlier extent on the line
+    direction: np.ndarray  # (2,) unit, from first to last point in scan order
+    p0: np.ndarray
+    p1: np.ndarray
+    scale: float  # robust residual scale
+
+    @property
+    def length(self) -> float:
+        return float(np.linalg.norm(self.p1 - self.p0))
+
+    @property
+    def n(self) -> int:
+        return int(self.members.size)
+
+
+def cluster_bounds(points: np.ndarray, threshold: float) -> np.ndarray:
+    """(K, 2) [start, stop) of clusters of consecutive points closer than ``threshold``."""
+    if len(points) == 0:
+        return np.zeros((0, 2), dtype=int)
+    gap = np.linalg.norm(np.diff(points, axis=0), axis=1) > threshold
+    starts = np.concatenate([[0], np.nonzero(gap)[0] + 1])
+    stops = np.concatenate([starts[1:], [len(points)]])
+    return np.stack([starts, stops], axis=1)
+
+
+def tls_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Total-least-squares line: centroid, unit direction, sum of squared distances."""
+    c = pts.mean(axis=0)
+    d = pts - c
+    sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
+    ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    u = np.array([np.cos(ang), np.sin(ang)])
+    half = 0.5 * (sxx + syy)
+    lam = half - np.sqrt(0.25 * (sxx - syy) ** 2 + sxy**2)
+    return c, u, max(float(lam), 0.0)
+
+
+def lmeds_line(
+    pts: np.ndarray, rng: np.random.Generator, n_pairs: int, k: float, floor: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Least Median of Squares line through pairs of points, then TLS on the inliers.
+
+    Returns (centroid, unit direction, inlier mask, robust scale).
+    """
+    n = len(pts)
+    if n < 3:
+        c, u, _ = tls_line(pts) if n == 2 else (pts.mean(axis=0), np.array([1.0, 0.0]), 0.0)
+        return c, u, np.ones(n, dtype=bool), floor
+    if n * (n - 1) // 2 <= n_pairs:
+        i, j = np.triu_indices(n, 1)
+    else:
+        i = rng.integers(0, n, n_pairs)
+        j = (i + rng.integers(1, n, n_pairs)) % n
+    d = pts[j] - pts[i]
+    ln = np.hypot(d[:, 0], d[:, 1])
+    good = ln > 1e-9
+    i, d, ln = i[good], d[good], ln[good]
+    nrm = np.stack([-d[:, 1], d[:, 0]], axis=1) / ln[:, None]
+    res = (pts[None, :, 0] - pts[i, None, 0]) * nrm[:, None, 0] \
+        + (pts[None, :, 1] - pts[i, None, 1]) * nrm[:, None, 1]  # (pairs, n)
+    med = np.median(res**2, axis=1)
+    b = int(np.argmin(med))
+    scale = 1.4826 * (1.0 + 5.0 / max(n - 2, 1)) * np.sqrt(med[b])  # Rousseeuw's scale
+    scale = max(float(scale), floor)
+    inl = np.abs(res[b]) <= k * scale
+    if inl.sum() < 2:
+        inl = np.ones(n, dtype=bool)
+    c, u, _ = tls_line(pts[inl])
+    return c, u, inl, scale
+
+
+def best_break(pts: np.ndarray, min_side: int) -> tuple[int, float, float]:
+    """Index k minimising TLS(pts[:k+1]) + TLS(pts[k:]) (the corner is shared), the
+    two-line cost and the one-line cost, all break positions evaluated at once."""
+    n = len(pts)
+    x, y = pts[:, 0] - pts[:, 0].mean(), pts[:, 1] - pts[:, 1].mean()
+    cs = np.cumsum(np.stack([np.ones(n), x, y, x * x, x * y, y * y]), axis=1)  # prefix sums
+    tot = cs[:, -1]
+
+    def lam(s: np.ndarray) -> np.ndarray:
+        m = s[0]
+        cxx = s[3] - s[1] ** 2 / m
+        cxy = s[4] - s[1] * s[2] / m
+        cyy = s[5] - s[2] ** 2 / m
+        return np.maximum(0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy**2), 0.0)
+
+    ks = np.arange(max(min_side, 2) - 1, n - max(min_side, 2) + 1)
+    if ks.size == 0:
+        return -1, np.inf, float(lam(tot[:, None])[0])
+    pre = cs[:, ks]  # points 0..k
+    suf = tot[:, None] - cs[:, ks - 1]  # points k..n-1 (ks ≥ 1 since min_side ≥ 2)
+    cost = lam(pre) + lam(suf)
+    b = int(np.argmin(cost))
+    return int(ks[b]), float(cost[b]), float(lam(tot[:, None])[0])
+
+
+def _segment(pts: np.ndarray, idx: np.ndarray, c: np.ndarray, u: np.ndarray,
+             inl: np.ndarray, scale: float) -> Segment:
+    if u @ (pts[-1] - pts[0]) < 0:
+        u = -u
+    t = (pts[inl] - c) @ u
+    p0, p1 = c + t.min() * u, c + t.max() * u
+    return Segment(idx[inl], 0.5 * (p0 + p1), u, p0, p1, scale)
+
+
+def _trim_ends(inl: np.ndarray, max_run: int = 2) -> tuple[int, int]:
+    """[a, b) without short outlier runs at the cluster ends: mixed pixels sit at edges."""
+    a, b = 0, inl.size
+    while a < b and a < max_run and not inl[a]:
+        a += 1
+    while b > a and inl.size - b < max_run and not inl[b - 1]:
+        b -= 1
+    return a, b
+
+
+def fit_cluster(pts: np.ndarray, idx: np.ndarray, rng: np.random.Generator, cfg, floor: float,
+                depth: int = 0) -> list[Segment]:
+    """Segments of one cluster: LMedS, edge outliers trimmed, and break-point splitting
+    while two lines explain the points much better than one (a block's front and side)."""
+    c, u, inl, scale = lmeds_line(pts, rng, cfg.lmeds_pairs, cfg.lmeds_inlier_k, floor)
+    a, b = _trim_ends(inl)
+    if b - a < len(pts):
+        pts, idx, inl = pts[a:b], idx[a:b], inl[a:b]
+        if len(pts) < 2:
+            return []
+        c, u, inl, scale = lmeds_line(pts, rng, cfg.lmeds_pairs, cfg.lmeds_inlier_k, floor)
+    m = cfg.split_min_points
+    if depth < cfg.split_max_depth and len(pts) >= 2 * m - 1:
+        k, two, one = best_break(pts, m)
+        if k >= 0 and one > cfg.split_gain * two and one > len(pts) * (2.0 * floor) ** 2:
+            return fit_cluster(pts[: k + 1], idx[: k + 1], rng, cfg, floor, depth + 1) + \
+                fit_cluster(pts[k:], idx[k:], rng, cfg, floor, depth + 1)
+    return [_segment(pts, idx, c, u, inl, scale)]
+
+
+def _seg_sums(pid: np.ndarray, k: int, w: np.ndarray, x: np.ndarray, y: np.ndarray
+              ) -> tuple[np.ndarray, ...]:
+    """Per-piece weighted sums [n, Σx, Σy, Σxx, Σxy, Σyy] (segmented with bincount)."""
+    return tuple(np.bincount(pid, weights=w * v, minlength=k)
+                 for v in (np.ones_like(x), x, y, x * x, x * y, y * y))
+
+
+def _lam_dir(n, sx, sy, sxx, sxy, syy) -> tuple[np.ndarray, np.ndarray]:
+    """TLS residual (smallest scatter eigenvalue) and line angle from the sums."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = np.maximum(n, 1e-12)
+        cxx, cxy, cyy = sxx - sx * sx / m, sxy - sx * sy / m, syy - sy * sy / m
+    lam = np.maximum(0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy**2), 0.0)
+    return lam, 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+
+
+def batched_lmeds(P: np.ndarray, pid: np.ndarray, off: np.ndarray, n: np.ndarray,
+                  rng: np.random.Generator, n_pairs: int, k: float, floor: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """LMedS lines of many pieces at once. ``P`` (M, 2) are the pieces' points laid out
+    contiguously (piece c at off[c]:off[c]+n[c]); every piece gets ``n_pairs`` random pairs,
+    all scored in one (M, pairs) array, medians by one segmented sort. Returns centroids
+    (K, 2), unit directions (K, 2), the inlier mask (M,) and robust scales (K,)."""
+    K = len(n)
+    u1 = rng.random((K, n_pairs))
+    u2 = rng.random((K, n_pairs))
+    i = np.minimum((u1 * n[:, None]).astype(int), n[:, None] - 1)
+    j = (i + 1 + np.minimum((u2 * (n[:, None] - 1)).astype(int), n[:, None] - 2)) % n[:, None]
+    a, b = P[off[:, None] + i], P[off[:, None] + j]  # (K, pairs, 2)
+    d = b - a
+    ln = np.hypot(d[..., 0], d[..., 1])
+    nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1) / np.maximum(ln, 1e-12)[..., None]
+    res = (P[:, None, 0] - a[pid, :, 0]) * nrm[pid, :, 0] \
+        + (P[:, None, 1] - a[pid, :, 1]) * nrm[pid, :, 1]  # (M, pairs)
+    r2 = np.where(ln[pid] > 1e-9, res**2, 1.0)
+    srt = np.sort(np.minimum(r2, 1.0) + 2.0 * pid[:, None], axis=0) - 2.0 * pid[:, None]
+    med = 0.5 * (srt[off + (n - 1) // 2] + srt[off + n // 2])  # (K, pairs)
+    best = np.argmin(med, axis=1)
+    mb = med[np.arange(K), best]
+    scale = 1.4826 * (1.0 + 5.0 / np.maximum(n - 2, 1)) * np.sqrt(np.maximum(mb, 0.0))
+    scale = np.maximum(scale, floor)
+    rb = res[np.arange(len(pid)), best[pid]]
+    inl = np.abs(rb) <= k * scale[pid]
+    few = np.bincount(pid, weights=inl, minlength=K) < 2
+    inl |= few[pid]
+    x, y = P[:, 0], P[:, 1]
+    sums = _seg_sums(pid, K, inl.astype(float), x - P[off[pid], 0], y - P[off[pid], 1])
+    _, ang = _lam_dir(*sums)
+    c = np.stack([sums[1], sums[2]], axis=1) / np.maximum(sums[0], 1)[:, None] + P[off]
+    u = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    return c, u, inl, scale
+
+
+def _layout(starts: np.ndarray, stops: np.ndarray) -> tuple[np.ndarray, ...]:
+    n = stops - starts
+    off = np.concatenate([[0], np.cumsum(n)[:-1]]).astype(int)
+    pid = np.repeat(np.arange(len(n)), n)
+    pos = np.arange(int(n.sum())) - off[pid]
+    return n, off, pid, starts[pid] + pos, pos
+
+
+def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
+                     stops: np.ndarray, cfg, rng: np.random.Generator) -> list[Segment]:
+    """Segments of many clusters at once: LMedS, edge outliers trimmed, break-point splits
+    (every break of every piece scored from cumulative sums), up to ``split_max_depth``."""
+    out: list[Segment] = []
+    m = max(cfg.split_min_points, 2)
+    starts, stops = starts.astype(int), stops.astype(int)
+    for depth in range(cfg.split_max_depth + 1):
+        keep = stops - starts >= 2
+        starts, stops = starts[keep], stops[keep]
+        if starts.size == 0:
+            break
+        n, off, pid, gidx, pos = _layout(starts, stops)
+        P = points[gidx]
+        floor = np.bincount(pid, weights=sigma[gidx]) / n
+        _, _, inl, _ = batched_lmeds(P, pid, off, n, rng, cfg.lmeds_pairs, cfg.lmeds_inlier_k,
+                                     floor)
+        # trim up to two outliers at each end (mixed pixels sit at edges)
+        o0, o1 = ~inl[off], ~inl[np.minimum(off + 1, off + n - 1)]
+        e0, e1 = ~inl[off + n - 1], ~inl[np.maximum(off + n - 2, off)]
+        starts = starts + o0 + (o0 & o1)
+        stops = stops - e0 - (e0 & e1)
+        ok = stops - starts >= 2
+        starts, stops = starts[ok], stops[ok]
+        n, off, pid, gidx, pos = _layout(starts, stops)
+        P = points[gidx]
+        floor = np.bincount(pid, weights=sigma[gidx]) / n
+        c, u, inl, scale = batched_lmeds(P, pid, off, n, rng, cfg.lmeds_pairs,
+                                         cfg.lmeds_inlier_k, floor)
+        split = np.zeros(len(n), dtype=bool)
+        kbest = np.zeros(len(n), dtype=int)
+        if depth < cfg.split_max_depth:
+            x = P[:, 0] - P[off[pid], 0]
+            y = P[:, 1] - P[off[pid], 1]
+            feats = np.stack([np.ones_like(x), x, y, x * x, x * y, y * y])
+            cs = np.cumsum(feats, axis=1)
+            base = np.where(off > 0, cs[:, np.maximum(off - 1, 0)], 0.0)  # (6, K)
+            tot = cs[:, off + n - 1] - base
+            one, _ = _lam_dir(*tot)
+            pre = cs - base[:, pid]  # points 0..pos of each piece
+            suf = tot[:, pid] - np.concatenate([np.zeros((6, 1)), pre[:, :-1]], axis=1)
+            suf = np.where(pos > 0, suf, tot[:, pid])  # points pos..n-1
+            cost = _lam_dir(*pre)[0] + _lam_dir(*suf)[0]
+            valid = (pos >= m - 1) & (pos <= n[pid] - m)
+            cost = np.where(valid, cost, np.inf)
+            order = np.lexsort((cost, pid))
+            first = order[off]  # lowest cost per piece
+            two = cost[first]
+            kbest = pos[first]
+            split = np.isfinite(two) & (one > cfg.split_gain * two) & \
+                (one > n * (2.0 * floor) ** 2) & (n >= 2 * m - 1)
+        for q in np.nonzero(~split & (n >= 2))[0]:
+            sl = slice(off[q], off[q] + n[q])
+            Pi, ii = P[sl], gidx[sl]
+            out.append(_segment(Pi, ii, c[q], u[q], inl[sl], float(scale[q])))
+        s, e, kb = starts[split], stops[split], kbest[split]
+        starts = np.concatenate([s, s + kb])
+        stops = np.concatenate([s + kb + 1, e])
+    return out
+
+
+def segment_scan(points: np.ndarray, sigma: np.ndarray, threshold: float, cfg,
+                 rng: np.random.Generator, min_extent: float = 0.0) -> list[Segment]:
+    """All segments of the clusters whose extent could hold a block face."""
+    bounds = cluster_bounds(points, threshold)
+    if bounds.size == 0:
+        return []
+    n = bounds[:, 1] - bounds[:, 0]
+    ext = np.linalg.norm(points[np.maximum(bounds[:, 1] - 1, 0)] - points[bounds[:, 0]], axis=1)
+    keep = (n >= cfg.min_segment_points) & (ext <= cfg.max_cluster_extent) & (ext >= min_extent)
+    if not keep.any():
+        return []
+    return batched_segments(points, sigma, bounds[keep, 0], bounds[keep, 1], cfg, rng)

@@ -1,0 +1,79 @@
+"""`forksight serve laser`: scans → services.laser.identifier.identify → …/ident/laser.
+
+Keeps a window of the last ``laser.scans`` scans while the vehicle stands still (thesis
+§3.3: several scans averaged are more reliable; merging scans taken while moving would
+smear the shape), and publishes one batch per scan, empty when nothing is found."""
+
+from __future__ import annotations
+
+import collections
+import logging
+import time
+from typing import Any
+
+from forksight.bus import codec
+from forksight.bus.common import need, put_model, with_agv
+from forksight.bus.qos import Inbox, reliable_publisher, subscribe
+from forksight.bus.runner import Service
+from forksight.messages import Odometry, Timestamp
+
+log = logging.getLogger("forksight.laser")
+
+
+def _laser_config(raw: dict[str, Any]):
+    if not raw:
+        return None
+    cls = need("services.laser.config", "LaserConfig")
+    return cls(**raw)
+
+
+def run(cfg: dict[str, Any]) -> None:
+    identify = need("services.laser.identifier", "identify")
+    lc = cfg["laser"]
+    n_scans, window_s, profile = int(lc["scans"]), float(lc["window_s"]), lc["profile"]
+    config = _laser_config(lc.get("config") or {})
+    with Service("laser", cfg) as svc:
+        k = svc.keys
+        scans_in, odom_in = Inbox(size=2, ring=True), Inbox(size=1, ring=True)
+        svc.keep(subscribe(svc.session, k.scan, scans_in))
+        svc.keep(subscribe(svc.session, k.odom, odom_in))
+        pub = svc.keep(reliable_publisher(svc.session, k.ident_laser))
+        window: collections.deque = collections.deque(maxlen=max(1, n_scans))
+        moving = False
+        while not svc.stop.is_set():
+            o = odom_in.drain()
+            if o:
+                odo = codec.decode_model(o[-1].payload, Odometry)
+                moving = abs(odo.v) > 0.01 or abs(odo.omega) > 0.01
+            m = scans_in.get(timeout=0.2)
+            if m is None:
+                continue
+            try:
+                scan = codec.decode_scan(m.payload)
+            except Exception as exc:  # noqa: BLE001
+                log.warning("bad scan: %s", exc)
+                continue
+            if moving:
+                window.clear()
+            window.append(scan)
+            while window and (scan.t_ns - window[0].t_ns) > window_s * 1e9:
+                window.popleft()
+            t0 = time.perf_counter()
+            error = None
+            try:
+                items = with_agv(identify(list(window), profile, config), cfg["agv"])
+            except Exception as exc:  # noqa: BLE001 — report, keep serving
+                items, error = [], f"{type(exc).__name__}: {exc}"
+                log.warning("identify failed: %s", error)
+            batch = codec.LaserIdentBatch(
+                agv=cfg["agv"],
+                timestamp=Timestamp.from_ns(scan.t_ns),
+                publish_time=Timestamp.now(),
+                scan_ids=[s.id for s in window],
+                items=items,
+                error=error,
+            )
+            put_model(pub, batch)
+            log.debug(
+                "scan %s → %d ids in %.1f ms", scan.id, len(items), 1e3 * (time.perf_counter() - t0)
+            )

@@ -1,0 +1,56 @@
+"""`forksight identify camera` bad input → exit status 2 with one clear line."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from forksight.cli.main import main
+
+
+def run(argv: list[str], capsys) -> tuple[int, str, str]:
+    with pytest.raises(SystemExit) as ex:
+        main(argv)
+    out, err = capsys.readouterr()
+    return int(ex.value.code or 0), out, err
+
+
+def test_missing_image_exit_2(tmp_path, capsys):
+    code, out, err = run(["identify", "camera", str(tmp_path / "nope.png")], capsys)
+    assert code == 2 and "nope.png" in err and err.count("\n") == 1 and out == ""
+
+
+def test_not_an_image_exit_2(tmp_path, capsys):
+    p = tmp_path / "bad.png"
+    p.write_text("not a png")
+    code, _, err = run(["identify", "camera", str(p)], capsys)
+    assert code == 2 and "bad.png" in err
+
+
+def test_wrong_image_size_exit_2(tmp_path, capsys):
+    import cv2
+    p = tmp_path / "small.png"
+    cv2.imwrite(str(p), np.zeros((100, 120, 3), np.uint8))
+    code, _, err = run(["identify", "camera", str(p)], capsys)
+    assert code == 2 and "120x100" in err
+
+
+def test_bad_camera_yaml_exit_2(tmp_path, capsys):
+    import cv2
+    img = tmp_path / "img.png"
+    cv2.imwrite(str(img), np.zeros((768, 1024, 3), np.uint8))
+    cam = tmp_path / "cam.yaml"
+    cam.write_text("image_width: 1024\nimage_height: 768\n")
+    code, _, err = run(["identify", "camera", str(img), "--camera", str(cam)], capsys)
+    assert code == 2 and "cam.yaml" in err
+    from services.camera.cli import DEFAULT_CAMERA_YAML
+    text = DEFAULT_CAMERA_YAML.read_text().replace("max_shift: 0.2", "max_shfit: 0.2")
+    cam.write_text(text)
+    code, _, err = run(["identify", "camera", str(img), "--camera", str(cam)], capsys)
+    assert code == 2 and "max_shfit" in err
+
+
+def test_eval_refuses_training_seeds(capsys):
+    code, _, err = run(["eval", "camera", "--seed", "150000", "--positives", "1",
+                        "--negatives", "0"], capsys)
+    assert code == 2 and "500000" in err

@@ -1,0 +1,62 @@
+"""The committed model on simulator images: it loads, finds the pallet, and its
+covariance is honest (NEES of the peak within the χ² band) on a small held-out set."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from forksight.uncertainty import nees_consistent
+from services.camera.evaluate import _iou, _match, _render
+from services.camera.identifier import DEFAULT_MODEL, CameraIdentifier
+from services.camera.train import EVAL_SEED_MIN, fully_visible
+
+
+@pytest.fixture(scope="module")
+def idf() -> CameraIdentifier:
+    assert DEFAULT_MODEL.is_file(), "the trained model must be committed"
+    return CameraIdentifier.load()
+
+
+def test_model_meta_has_fitted_calibration(idf):
+    m = idf.filt.meta
+    assert {"threshold", "correction", "cov_scale", "training", "control"} <= set(m)
+    assert m["training"]["train_scenario_seeds"][1] < EVAL_SEED_MIN
+
+
+def test_committed_model_finds_the_pallet_in_a_rendered_scene(idf):
+    from forksight.geometry import Pose2
+    from forksight.sim.camera import render_image
+    from forksight.sim.rig import Rig
+    from forksight.sim.scene import PalletInstance, Scene
+
+    scene = Scene(seed=1)
+    rig = Rig()
+    laser = rig.world_T_laser(Pose2())
+    scene.add_pallet(PalletInstance("p1", Pose2(laser.t[0] + 2.6, 0.1, np.radians(5.0))))
+    res = render_image(scene, rig.world_T_camera(Pose2()), rig.intrinsics,
+                       np.random.default_rng(5))
+    truth = res.pallets[0]
+    assert truth.visible
+    idents = idf.identify(res.image)
+    acc = [d for d in idents if d.accepted]
+    assert len(acc) == 1, [(d.score, d.reason) for d in idents]
+    d = acc[0]
+    assert _iou(d.bbox, truth.bbox) > 0.5
+    assert np.hypot(d.peak[0] - truth.face_center_px[0], d.peak[1] - truth.face_center_px[1]) < 12
+
+
+def test_peak_covariance_is_honest_on_held_out_images(idf):
+    errors, covs = [], []
+    for i in range(14):
+        img, truths, _ = _render(EVAL_SEED_MIN + 90_000 + i, False, (1.5, 4.0), (-15.0, 15.0))
+        idents = idf.identify(img)
+        for t in truths:
+            if fully_visible(t) and 1.5 <= t.distance <= 4.0:
+                m = _match(idents, t)
+                if m is not None:
+                    errors.append(np.array(m.peak) - np.array(t.face_center_px))
+                    covs.append(np.array(m.covariance))
+    assert len(errors) >= 10
+    ok, mean, band = nees_consistent(np.array(errors), np.array(covs))
+    assert ok, (mean, band)

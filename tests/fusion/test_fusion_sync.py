@@ -1,0 +1,66 @@
+"""§5.4 time sync: motion model Jacobians, compensation of e = v·δt, covariance honesty."""
+
+import numpy as np
+import pytest
+
+from forksight.geometry import Pose2, wrap_angle
+from forksight.uncertainty import nees_consistent, numerical_jacobian
+from services.fusion.sync import Motion, arc_motion, compensate, laser_motion, match_by_time
+
+VL = Pose2(0.05, 0.01, 0.02)
+
+
+@pytest.mark.parametrize("v,w,dt", [(1.0, 0.0, 0.1), (0.8, 0.4, -0.07), (0.3, 1e-6, 0.05)])
+def test_motion_jacobians_match_numerical(v, w, dt):
+    x = [v, w, dt]
+    Jn = numerical_jacobian(lambda z: arc_motion(*z)[0].as_array(), x, 1e-6, angle_outputs=[2])
+    assert np.allclose(arc_motion(v, w, dt)[1], Jn, atol=1e-7)
+    Jn = numerical_jacobian(lambda z: laser_motion(VL, *z)[0].as_array(), x, 1e-6,
+                            angle_outputs=[2])
+    assert np.allclose(laser_motion(VL, v, w, dt)[1], Jn, atol=1e-7)
+
+
+def test_straight_motion_is_v_dt():
+    pose, _ = arc_motion(1.0, 0.0, 0.1)
+    assert np.allclose(pose.as_array(), [0.1, 0.0, 0.0])
+
+
+def test_compensation_recovers_pallet_at_camera_instant():
+    """Driving at 1 m/s toward a pallet 3 m ahead; the image is 100 ms after the scan."""
+    v, w, dt = 1.0, 0.2, 0.1
+    pallet_world = Pose2(3.0, 0.4, 0.1)
+    veh_l = Pose2(0.0, 0.0, 0.0)
+    veh_c = veh_l.compose(arc_motion(v, w, dt)[0])
+    at = lambda veh: VL.inverse().compose(veh.inverse().compose(pallet_world)).as_array()  # noqa: E731
+    p_l, p_c = at(veh_l), at(veh_c)
+    assert np.hypot(*(p_l - p_c)[:2]) > 0.09  # uncompensated error ≈ v·δt
+    comp = compensate(p_l, np.eye(3) * 1e-6, VL, Motion(v, w, np.zeros((3, 3))), dt)
+    assert np.allclose(comp.pose, p_c, atol=1e-9)
+
+
+def test_compensated_covariance_is_honest():
+    rng = np.random.default_rng(3)
+    pallet_world = Pose2(3.0, -0.5, -0.2)
+    C_p = np.diag([0.01, 0.012, 0.01]) ** 2
+    M = Motion(1.0, 0.3, np.diag([0.03, 0.04, 0.005]) ** 2)
+    dt = 0.1
+    errs = []
+    covs = []
+    for _ in range(400):
+        tv, tw, tdt = np.array([M.v, M.omega, dt]) + rng.multivariate_normal(np.zeros(3), M.cov)
+        veh_c = arc_motion(tv, tw, tdt)[0]
+        p_l = VL.inverse().compose(pallet_world).as_array()
+        truth_c = VL.inverse().compose(veh_c.inverse().compose(VL.compose(Pose2.from_array(p_l))))
+        meas = p_l + rng.multivariate_normal(np.zeros(3), C_p)
+        comp = compensate(meas, C_p, VL, M, dt)
+        e = comp.pose - truth_c.as_array()
+        e[2] = wrap_angle(e[2])
+        errs.append(e)
+        covs.append(comp.cov)
+    ok, m, band = nees_consistent(np.array(errs), np.array(covs))
+    assert ok, (m, band)
+
+
+def test_match_by_time():
+    pairs = match_by_time([0, 100, 250, 1000], [90, 240, 30], max_dt_ns=50)
+    assert pairs == [(0, 2, 30), (1, 0, -10), (2, 1, -10)]

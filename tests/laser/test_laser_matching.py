@@ -1,0 +1,74 @@
+"""Model ray casting, its analytic Jacobians, and the ICP-like LM match."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from forksight.uncertainty import numerical_jacobian
+from services.laser.matching import edge_hits, match, ray_cast_model
+from services.laser.model import pallet_model
+
+sys.path.insert(0, str(Path(__file__).parent))
+from helpers import PROFILE, model_scan  # noqa: E402
+
+MDL = pallet_model(PROFILE)
+POSE = np.array([2.5, 0.3, 0.3])
+
+
+def _hits():
+    phi = np.linspace(-0.2, 0.4, 300)
+    h = ray_cast_model(phi, POSE, MDL)
+    ok = np.nonzero(h.edge >= 0)[0][::5]
+    return phi[ok], h.edge[ok], edge_hits(phi[ok], POSE, MDL, h.edge[ok])
+
+
+def test_ray_cast_hits_front_face_at_expected_range() -> None:
+    h = ray_cast_model(np.array([0.0]), np.array([2.0, 0.0, 0.0]), MDL)
+    assert abs(h.rho[0] - 2.0) < 1e-12 and MDL.face[h.edge[0]]
+    miss = ray_cast_model(np.array([1.2]), np.array([2.0, 0.0, 0.0]), MDL)
+    assert not np.isfinite(miss.rho[0]) and miss.edge[0] == -1
+
+
+def test_pose_jacobian_matches_numerical() -> None:
+    phi, e, h = _hits()
+    J = numerical_jacobian(lambda x: edge_hits(phi, x, MDL, e).rho, POSE)
+    assert np.allclose(J, h.d_pose, atol=1e-6)
+
+
+def test_bearing_jacobian_matches_numerical() -> None:
+    phi, e, h = _hits()
+    J = np.array([numerical_jacobian(lambda x, i=i: edge_hits(x, POSE, MDL, e[i:i + 1]).rho,
+                                     phi[i:i + 1])[0, 0] for i in range(len(phi))])
+    assert np.allclose(J, h.d_phi, atol=1e-6)
+
+
+def test_tolerance_jacobian_matches_numerical() -> None:
+    phi, e, h = _hits()
+
+    def f(q):
+        return edge_hits(phi, POSE, replace(MDL, blocks=q.reshape(-1, 4)), e).rho
+
+    J = numerical_jacobian(f, MDL.blocks.ravel())
+    blk = MDL.block[e]
+    Ja = np.zeros_like(J)
+    for i in range(len(e)):
+        Ja[i, 4 * blk[i]:4 * blk[i] + 4] = h.d_q[i]
+    assert np.allclose(J, Ja, atol=1e-6)
+
+
+def test_match_converges_from_a_perturbed_candidate() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        phi, rho, _ = model_scan(POSE, rng)
+        ok = np.abs(rho - 2.8) < 1.2
+        sr = np.full(ok.sum(), 0.01)
+        sp = np.full(ok.sum(), np.deg2rad(0.05))
+        start = POSE + np.array([0.03, -0.03, np.deg2rad(4.0)])
+        m = match(rho[ok], phi[ok], sr, sp, start, MDL, 0.2, 3.5, 8)
+        assert m.success and m.coupled.size > 40
+        assert np.hypot(*(m.pose[:2] - POSE[:2])) < 0.015
+        assert abs(m.pose[2] - POSE[2]) < np.deg2rad(1.0)

@@ -1,0 +1,60 @@
+"""Clustering, LMedS against outliers and break-point splitting."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.laser.config import LaserConfig
+from services.laser.segments import batched_lmeds, cluster_bounds, segment_scan
+
+
+def _line(n: int, rng: np.random.Generator, angle: float = 0.4, noise: float = 0.003):
+    t = np.linspace(0.0, 0.5, n)
+    u = np.array([np.cos(angle), np.sin(angle)])
+    return np.array([2.0, 0.5]) + t[:, None] * u + rng.normal(0, noise, (n, 2)), u
+
+
+def test_clusters_split_at_gaps_larger_than_threshold() -> None:
+    p = np.array([[0, 0], [0.05, 0], [0.1, 0], [0.3, 0], [0.35, 0], [1.0, 0]], dtype=float)
+    b = cluster_bounds(p, 0.114)
+    assert b.tolist() == [[0, 3], [3, 5], [5, 6]]
+
+
+def test_lmeds_ignores_30_percent_outliers_where_least_squares_fails() -> None:
+    rng = np.random.default_rng(1)
+    pts, u = _line(40, rng)
+    bad = rng.choice(40, 12, replace=False)
+    pts[bad] += rng.normal(0, 0.15, (12, 2))
+    pid = np.zeros(40, dtype=int)
+    c, d, inl, _ = batched_lmeds(pts, pid, np.array([0]), np.array([40]), rng, 60, 2.5,
+                                 np.array([0.003]))
+    ang_err = np.degrees(np.arccos(min(1.0, abs(float(d[0] @ u)))))
+    assert ang_err < 1.0
+    assert not inl[bad].any() or inl[bad].mean() < 0.2
+    # plain least squares (TLS on everything) is pulled off by the outliers
+    cc = pts - pts.mean(axis=0)
+    w, v = np.linalg.eigh(cc.T @ cc)
+    ls_err = np.degrees(np.arccos(min(1.0, abs(float(v[:, 1] @ u)))))
+    assert ls_err > 3 * ang_err
+
+
+def test_bent_cluster_is_split_into_front_and_side() -> None:
+    rng = np.random.default_rng(2)
+    front = np.stack([np.full(12, 2.0), np.linspace(-0.07, 0.07, 12)], axis=1)
+    side = np.stack([np.linspace(2.0, 2.14, 10)[1:], np.full(9, 0.07)], axis=1)
+    pts = np.vstack([front, side]) + rng.normal(0, 0.002, (21, 2))
+    cfg = LaserConfig()
+    segs = segment_scan(pts, np.full(len(pts), 0.003), 0.114, cfg, rng)
+    lengths = sorted(round(s.length, 2) for s in segs)
+    assert len(segs) == 2, lengths
+    assert abs(lengths[1] - 0.14) < 0.02 and 0.09 < lengths[0] < 0.15
+    dirs = [abs(s.direction[1]) for s in segs]
+    assert max(dirs) > 0.95 and min(dirs) < 0.2  # one along y (front), one along x (side)
+
+
+def test_straight_noisy_cluster_is_not_split() -> None:
+    rng = np.random.default_rng(3)
+    pts, _ = _line(30, rng, noise=0.008)
+    segs = segment_scan(pts, np.full(30, 0.01), 0.114, LaserConfig(), rng)
+    assert len(segs) == 1
+    assert segs[0].n >= 27
