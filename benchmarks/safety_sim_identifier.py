@@ -36,6 +36,23 @@ from services.safety.policy import SafetyConfig, decide
 OUT = Path(__file__).resolve().parents[1] / "docs" / "qualification" / "safety_sim_identifier.json"
 
 
+def _reason_kind(reason: str) -> str:
+    for key in (
+        "curvature",
+        "footprint",
+        "fork-entry",
+        "in front of the body",
+        "p_min",
+        "cannot improve",
+        "closer than",
+        "not confirmed",
+        "blocked",
+    ):
+        if key in reason:
+            return key
+    return reason[:40]
+
+
 def main() -> None:
     from services.laser.identifier import identify
 
@@ -54,6 +71,7 @@ def main() -> None:
     model = laser_model(cal0.laser_model)
     counts = {"PICK": 0, "APPROACH": 0, "REJECT": 0, "NO_PALLET": 0}
     nees, impacts, blind_hits, found = [], 0, 0, 0
+    reject_reasons: dict[str, int] = {}
     for i in range(a.n):
         d = rng.uniform(1.5, 5.0)
         b = np.deg2rad(rng.uniform(-15, 15))
@@ -94,6 +112,9 @@ def main() -> None:
         ]
         dec = decide(PickRequest(), fused, reported, scans[-1].points(), cfg)
         counts[dec.decision.value] += 1
+        if dec.decision.value == "REJECT":
+            why = _reason_kind(dec.reasons[-1])
+            reject_reasons[why] = reject_reasons.get(why, 0) + 1
         ref_est = chain_pose(np.r_[reported.vehicle_T_laser, lid.pose], standoff)
         start = world_T_pallet.inverse().compose(Pose2.from_array(ref_est)).as_array()
         hit = bool(entry_collides(start, pal, fk, standoff, cfg.clearance, cfg.body_width / 2)[0])
@@ -105,6 +126,7 @@ def main() -> None:
         "scenes": a.n,
         "identified": found,
         "decisions": counts,
+        "reject_reasons": reject_reasons,
         "impacts_among_pick": int(impacts),
         "pick_impact_rate": impacts / counts["PICK"] if counts["PICK"] else None,
         "impacts_if_forked_blindly": int(blind_hits),

@@ -193,7 +193,10 @@ def markdown_table(res: dict[str, Any]) -> str:
             f"{'yes' if v['consistent'] else 'NO'} | "
             f"{100 * v['within_3sigma_ratio']:.1f} % | {v['seconds_max']:.1f} |"
         )
+    fails = res.get("failures", {})
     lines += [
+        "",
+        f"Failed calibrations: {len(fails)}" + (f" {fails}" if fails else ""),
         "",
         f"All parameters: {100 * res['within_3sigma_ratio']:.1f} % within 3σ; NEES per dof "
         f"{res['nees_mean']:.3f} (band [{res['nees_band'][0]:.3f}, {res['nees_band'][1]:.3f}]).",

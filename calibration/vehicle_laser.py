@@ -209,6 +209,19 @@ def match_all(
             m = match_scans(sp[i], sp[j], g)
             if m.ok:
                 edges.append(Edge(i, j, m.pose.as_array(), m.cov))
+    # a stretch of stops that no match reaches: try longer-range pairs across the gap
+    done = {(e.i, e.j) for e in edges}
+    for span in range(window + 1, 2 * window + 3):
+        if _connected_edges(n, edges):
+            break
+        for i in range(n - span):
+            j = i + span
+            if (i, j) in done:
+                continue
+            vij = Pose2.from_array(V[i]).between(Pose2.from_array(V[j]))
+            m = match_scans(sp[i], sp[j], Xg.inverse().compose(vij).compose(Xg))
+            if m.ok:
+                edges.append(Edge(i, j, m.pose.as_array(), m.cov))
     return edges
 
 
@@ -237,7 +250,7 @@ def odometry_consistent(
     """Matches that agree with the laser motion the odometry predicts, X⁻¹·V_ij·X, within
     their joint uncertainty (χ², 3 dof, 99.9 %). A confident ICP match in a wrong minimum
     (a degenerate view after a large spin) otherwise bends the whole pose graph."""
-    keep = []
+    chi2: list[float] = []
     for e in edges:
 
         def pred(p: np.ndarray) -> np.ndarray:
@@ -254,9 +267,24 @@ def odometry_consistent(
         r = e.z - pred(p0)
         r[2] = wrap_angle(r[2])
         S = e.cov + J @ C @ J.T
-        if float(r @ np.linalg.solve(S, r)) <= gate:
-            keep.append(e)
+        chi2.append(float(r @ np.linalg.solve(S, r)))
+    keep = [e for e, c in zip(edges, chi2, strict=True) if c <= gate]
+    # never cut the graph: give back the least inconsistent rejected matches until every
+    # stop is reached again (the pose graph's own χ² gate still sees them)
+    for k in np.argsort(chi2):
+        if _connected_edges(len(V), keep):
+            break
+        if chi2[k] > gate:
+            keep.append(edges[k])
     return keep
+
+
+def _connected_edges(n: int, edges: list[Edge]) -> bool:
+    try:
+        _spanning_init(n, edges)
+    except InputError:
+        return False
+    return True
 
 
 def _spanning_init(n: int, edges: list[Edge]) -> np.ndarray:

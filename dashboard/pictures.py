@@ -111,13 +111,37 @@ def camera_picture(d: DecisionData) -> bytes:
         img = draw_fused(canvas, show)
         title = "no camera image kept (camera off or down): projection only"
     else:
-        img = draw_fused(d.image_bgr, show)
-        title = PICTURES["camera"]
+        img, (u0, v0) = _crop(draw_fused(d.image_bgr, show), show)
+        h, w = d.image_bgr.shape[:2]
+        title = (f"crop at ({u0}, {v0}) of the {w}×{h} image: laser projection + C* (red), "
+                 "camera peak + C (blue)")
     fig, ax = _figure(8.0, 6.3)
     ax.imshow(img[..., ::-1])
     ax.set_title(title, fontsize=9)
     ax.axis("off")
     return _png(fig)
+
+
+def _crop(img: np.ndarray, fused: list[FusedIdentification]) -> tuple[np.ndarray, tuple]:
+    """Zoom on the ellipses (they are tens of pixels wide): half the image width at least, 3×
+    the camera box, centred on the projection / peak; aspect of the image kept."""
+    h, w = img.shape[:2]
+    pts, widths = [], []
+    for f in fused:
+        if f.projected is not None:
+            pts.append(f.projected)
+        if f.camera is not None:
+            pts.append(f.camera.peak)
+            widths.append(f.camera.bbox[2] - f.camera.bbox[0])
+    pts = [p for p in pts if 0 <= p[0] < w and 0 <= p[1] < h]
+    if not pts:
+        return img, (0, 0)
+    cu, cv = np.mean(np.asarray(pts, float), axis=0)
+    cw = int(min(w, max(w / 2, 3 * max(widths, default=0))))
+    ch = int(round(cw * h / w))
+    u0 = int(np.clip(cu - cw / 2, 0, w - cw))
+    v0 = int(np.clip(cv - ch / 2, 0, h - ch))
+    return img[v0:v0 + ch, u0:u0 + cw], (u0, v0)
 
 
 def _pallet_outline(pose: Pose2, profile: str) -> list[np.ndarray]:

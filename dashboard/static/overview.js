@@ -7,17 +7,17 @@ const params = new URLSearchParams(location.search);
 let windowSel = params.get("window") || "1h";
 
 const verified = k => k.true_identifications + k.false_identifications;
+// a ratio over verified identifications is empty until an outcome says true or false
+const noVerified = k => (!k.requests ? "no pick requests yet" : !k.identifications
+  ? "no identifications yet" : "no picked / impact outcomes reported yet");
 // [key, label, value(k), format, empty-state text when the value is null, detail(k)]
 const KPIS = [
   ["identification_ratio", "Identification ratio", k => k.identification_ratio, FS.pct,
-    k => (k.identifications ? "no outcomes reported yet" : "no identifications yet"),
-    k => `${k.true_identifications} true of ${verified(k)} verified`],
+    noVerified, k => `${k.true_identifications} true of ${verified(k)} verified`],
   ["false_detection_ratio", "False-detection ratio", k => k.false_detection_ratio, FS.pct,
-    k => (k.identifications ? "no outcomes reported yet" : "no identifications yet"),
-    k => `${k.false_identifications} false of ${verified(k)} verified`],
+    noVerified, k => `${k.false_identifications} false of ${verified(k)} verified`],
   ["unsuccessful_elaboration", "Unsuccessful elaboration", k => k.unsuccessful_elaboration,
-    FS.pct, k => (k.requests ? "no identifications yet" : "no pick requests yet"),
-    k => `${k.no_identifications} without pallet`],
+    FS.pct, noVerified, k => `${k.no_identifications} without pallet / ${verified(k)} verified`],
   ["efficiency", "Efficiency", k => k.efficiency, FS.pct, () => "no pick requests yet",
     k => `${k.true_identifications} true of ${k.requests} requests`],
   ["pick_success_rate", "Pick success", k => k.pick_success_rate, FS.pct,

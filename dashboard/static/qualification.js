@@ -74,6 +74,63 @@ function generic(o, depth, name) {
   return html;
 }
 
+// Minimal Markdown for the generated campaign reports: headings, pipe tables, lists and
+// paragraphs; inline code, bold and link text. Everything is HTML-escaped first.
+function inline(t) {
+  return FS.esc(t).replace(/`([^`]+)`/g, "<code>$1</code>")
+    .replace(/\*\*([^*]+)\*\*/g, "<b>$1</b>").replace(/(^|[\s(])\*([^*\s][^*]*)\*/g, "$1<i>$2</i>")
+    .replace(/\\([*_|\\])/g, "$1").replace(/\[([^\]]+)\]\([^)]+\)/g, "$1");
+}
+function markdown(text) {
+  const lines = text.split("\n");
+  let html = "", i = 0;
+  const cells = l => l.trim().replace(/\\\|/g, "\u0000").replace(/^\|/, "").replace(/\|$/, "")
+    .split("|").map(c => c.trim().replace(/\u0000/g, "|"));
+  while (i < lines.length) {
+    const l = lines[i];
+    if (/^#{1,6} /.test(l)) {
+      const n = Math.min(6, l.match(/^#+/)[0].length + 1);
+      html += `<h${n} style="margin:0.7rem 0 0.3rem">${inline(l.replace(/^#+ /, ""))}</h${n}>`;
+      i++;
+    } else if (l.trim().startsWith("|") && i + 1 < lines.length && /^\s*\|?[\s:|-]+\|?\s*$/.test(lines[i + 1])) {
+      const head = cells(l);
+      i += 2;
+      const rows = [];
+      while (i < lines.length && lines[i].trim().startsWith("|")) rows.push(cells(lines[i++]));
+      const num = c => /^[-+−]?[\d.,]+\s*(%|ms|s|m|cm|°|px)?$/.test(c);
+      html += `<table class="md"><thead><tr>${head.map(h => `<th>${inline(h)}</th>`).join("")}` +
+        `</tr></thead><tbody>${rows.map(r => `<tr>${r.map(c => `<td class="${num(c) ? "num" : ""}">` +
+        `${inline(c)}</td>`).join("")}</tr>`).join("")}</tbody></table>`;
+    } else if (/^\s*[-*] /.test(l)) {
+      html += "<ul>";
+      while (i < lines.length && /^\s*[-*] /.test(lines[i])) {
+        let item = lines[i++].replace(/^\s*[-*] /, "");
+        while (i < lines.length && /^\s{2,}\S/.test(lines[i]) && !/^\s*[-*] /.test(lines[i])) {
+          item += " " + lines[i++].trim();
+        }
+        html += `<li>${inline(item)}</li>`;
+      }
+      html += "</ul>";
+    } else if (l.trim().startsWith("```")) {
+      let code = "";
+      i++;
+      while (i < lines.length && !lines[i].trim().startsWith("```")) code += lines[i++] + "\n";
+      i++;
+      html += `<pre>${FS.esc(code)}</pre>`;
+    } else if (l.trim()) {
+      let para = l;
+      i++;
+      while (i < lines.length && lines[i].trim() && !/^(#|\||\s*[-*] |```)/.test(lines[i].trim())) {
+        para += " " + lines[i++];
+      }
+      html += `<p>${inline(para)}</p>`;
+    } else {
+      i++;
+    }
+  }
+  return html;
+}
+
 FS.get("qualification").then(q => {
   if (!q) return;
   document.getElementById("dir").textContent = q.dir;
@@ -82,11 +139,20 @@ FS.get("qualification").then(q => {
     box.innerHTML = `<div class="panel empty">no qualification results yet: run the ` +
       `campaigns (<code>forksight qualify …</code>) to write ${FS.esc(q.dir)}/*.json</div>`;
   }
+  if (q.files.length) {
+    box.insertAdjacentHTML("beforeend", `<nav class="panel small toc">` + q.files.map(f =>
+      `<a href="#q-${encodeURIComponent(f.name)}" style="margin-right:1rem">${FS.esc(f.name)}</a>`)
+      .join("") + `</nav>`);
+  }
   for (const f of q.files) {
     const sec = document.createElement("section");
     sec.className = "panel";
+    sec.id = "q-" + encodeURIComponent(f.name);
     sec.dataset.file = f.name;
-    if (f.error) {
+    if (f.markdown !== undefined) {
+      sec.innerHTML = `<h2>${FS.esc(f.name)} <span class="muted small">updated ` +
+        `${new Date(f.mtime * 1000).toLocaleString()}</span></h2>` + markdown(f.markdown);
+    } else if (f.error) {
       sec.innerHTML = `<h2>${FS.esc(f.name)}</h2><p class="empty">${FS.esc(f.error)}</p>`;
     } else {
       const rows = [];
@@ -96,7 +162,7 @@ FS.get("qualification").then(q => {
         (rows.length ? `<h3 style="margin:0.3rem 0">Identification (Appendix A layout)</h3>` +
           table(APPX, rows.map(([k, r]) => [k, { theoretical: (r.true ?? 0) + (r.false ?? 0) +
             (r.null ?? 0), ...r }]), "campaign") : "") +
-        `<details${rows.length ? "" : " open"}><summary class="small muted">all results</summary>` +
+        `<details><summary class="small muted">all results (${FS.esc(f.name)})</summary>` +
         generic(f.data, 0, f.name) + `</details>`;
     }
     box.appendChild(sec);

@@ -3,7 +3,8 @@
     .venv/bin/python docs/dashboard/screenshots.py http://127.0.0.1:8000 [OUT_DIR]
 
 Drives Debian's chromium through Playwright at 1366×768 (the laptop size the pages are laid
-out for); the decision page shows the newest decision that identified a pallet.
+out for); the decision page shows the newest camera-confirmed decision (else the newest
+with a pallet).
 """
 
 from __future__ import annotations
@@ -21,9 +22,10 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-f
 
 def newest_with_pallet(url: str) -> str | None:
     items = httpx.get(f"{url}/api/v1/decisions?limit=200", timeout=10).json()["items"]
-    for d in items:
-        if d["flags"]["pallet"]:
-            return d["id"]
+    for flag in ("confirmed", "pallet"):
+        for d in items:
+            if d["flags"][flag]:
+                return d["id"]
     return items[0]["id"] if items else None
 
 
@@ -45,7 +47,8 @@ def main(url: str, out: Path) -> None:
             page.goto(url + path)
             page.wait_for_selector("body[data-loaded='1']", timeout=90_000)
             page.wait_for_timeout(1500)
-            page.screenshot(path=str(out / f"{name}.png"), full_page=name != "live")
+            full = name not in ("live", "qualification")
+            page.screenshot(path=str(out / f"{name}.png"), full_page=full)
             print(out / f"{name}.png")
         wall = ctx.new_page()  # the same overview on a 1080p wall display
         wall.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)

@@ -96,8 +96,9 @@ class OdometryModel:
         rr, rl, b = self.params
         k = np.pi / float(self.ticks_per_rev)
         c, s = np.cos(delta), np.sin(delta)
-        jn = np.array([[k * rr * c, k * rl * c], [k * rr * s, k * rl * s],
-                       [2 * k * rr / b, -2 * k * rl / b]])
+        jn = np.array(
+            [[k * rr * c, k * rl * c], [k * rr * s, k * rl * s], [2 * k * rr / b, -2 * k * rl / b]]
+        )
         return jn @ jn.T / 6.0
 
     def integrate(
@@ -115,7 +116,14 @@ class OdometryModel:
         out = self.integrate_joint(ticks_r, ticks_l, start, keep)
         return (out[0], out[1]) if keep is None else out  # type: ignore[return-value]
 
-    def integrate_joint(self, ticks_r, ticks_l, start=None, keep=None):
+    def integrate_joint(
+        self,
+        ticks_r: np.ndarray,
+        ticks_l: np.ndarray,
+        start: Pose2 | None = None,
+        keep: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, ...]:
+        """:meth:`integrate`, always returning the joint covariance when ``keep`` is given."""
         tr = np.asarray(ticks_r, dtype=float).ravel()
         tl = np.asarray(ticks_l, dtype=float).ravel()
         if tr.shape != tl.shape:

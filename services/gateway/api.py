@@ -136,7 +136,11 @@ def create_app(gw: Gateway) -> FastAPI:
         if d.agv != agv:
             raise HTTPException(502, f"AGV {agv}: reply claims to be from {d.agv}")
         t1 = time.perf_counter()
-        await asyncio.wrap_future(gw.writer.submit_many(gw.decision_rows(d)))
+        try:
+            await asyncio.wrap_future(gw.writer.submit_many(gw.decision_rows(d)))
+        except Exception as exc:  # no durable log → no decision handed out
+            gw.metrics.inc("forksight_pick_errors_total", agv=agv, code="503")
+            raise HTTPException(503, f"decision {d.id} could not be logged: {exc}") from exc
         dt = time.perf_counter() - t0
         response.headers["Server-Timing"] = (
             f"bus;dur={1e3 * (t1 - t0):.2f}, db;dur={1e3 * (time.perf_counter() - t1):.2f}, "

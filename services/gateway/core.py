@@ -308,6 +308,8 @@ class Gateway:
                 return d
             if r.err is not None:
                 why = r.err.payload.to_bytes().decode(errors="replace")
+                if why == "Timeout":  # Zenoh reports the query timeout as an error reply
+                    break
                 raise PickError(502, f"AGV {req.agv}: safety service error: {why}")
         elapsed = time.monotonic() - t0
         if elapsed >= 0.9 * req.timeout_s:

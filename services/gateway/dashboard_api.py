@@ -172,8 +172,9 @@ class Liveliness:
 class ImageStore:
     """Last few images per AGV (bytes as received) and the JPEGs kept for decisions."""
 
-    def __init__(self, directory: Path, per_agv: int = 6) -> None:
+    def __init__(self, directory: Path, per_agv: int = 6, max_kept: int = 500) -> None:
         self.dir = directory
+        self.max_kept = max_kept  # ~100 kB each: bound the disk used by a long demo
         self._lock = threading.Lock()
         self._recent: dict[str, collections.deque] = collections.defaultdict(
             lambda: collections.deque(maxlen=per_agv)
@@ -211,7 +212,13 @@ class ImageStore:
         tmp = self.path(decision_id).with_suffix(".tmp")
         tmp.write_bytes(buf.tobytes())
         tmp.replace(self.path(decision_id))
+        self._prune()
         return True
+
+    def _prune(self) -> None:
+        files = sorted(self.dir.glob("*.jpg"), key=lambda p: p.stat().st_mtime)
+        for p in files[: max(0, len(files) - self.max_kept)]:
+            p.unlink(missing_ok=True)  # the oldest decisions' pictures fall back to "no image"
 
     def load(self, decision_id: str) -> np.ndarray | None:
         p = self.path(decision_id)
@@ -237,7 +244,7 @@ class Dashboard:
             img_dir = Path(tempfile.mkdtemp(prefix="forksight-images-"))
         else:
             img_dir = Path(dbp).with_name(Path(dbp).stem + "-images")
-        self.images = ImageStore(img_dir)
+        self.images = ImageStore(img_dir, max_kept=int(dcfg.get("max_images", 500)))
         self.live = Liveliness()
         self._png: OrderedDict[tuple[str, str], bytes] = OrderedDict()
         self._png_lock = threading.Lock()
@@ -301,10 +308,19 @@ class Dashboard:
                 try:
                     d = PickDecision.model_validate_json(raw)
                     img = next((r.id for r in d.inputs if r.kind == "image"), None)
+                    if img is None:  # not confirmed: the image of its fused batch shows why
+                        img = self._batch_image(d)
                     if img and not self.images.keep(d.id, d.agv, img):
                         log.info("decision %s: image %s no longer in memory", d.id, img)
                 except Exception as exc:  # noqa: BLE001
                     log.warning("decision image not kept: %s", exc)
+
+    def _batch_image(self, d: Any) -> str | None:
+        fid = next((r.id for r in d.inputs if r.kind == "fused"), None)
+        for b in list(self.gw._recent.get((d.agv, "fused"), ())):
+            if b.id == fid:
+                return b.image_id
+        return None
 
     def close(self) -> None:
         self._stop.set()
@@ -433,6 +449,13 @@ class Dashboard:
         out = []
         if not self.qual_dir.is_dir():
             return out
+        # campaign reports (laser.md, fusion.md, …) first, then method notes, then raw JSON
+        for p in sorted(self.qual_dir.glob("*.md"), key=lambda p: ("_method" in p.stem, p.name)):
+            try:
+                out.append({"name": p.name, "mtime": p.stat().st_mtime,
+                            "markdown": p.read_text(errors="replace")})
+            except OSError as exc:
+                out.append({"name": p.name, "error": f"unreadable: {exc}"})
         for p in sorted(self.qual_dir.glob("*.json")):
             try:
                 data = json.loads(p.read_text())

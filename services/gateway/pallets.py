@@ -120,6 +120,7 @@ class PalletMap:
                 best.last_seen, best.last_agv = now, agv
                 best.seen_by.add(agv)
                 best.observations += 1
+                self._absorb(best)
                 return best
             t = Track(
                 uuid.uuid4().hex[:12],
@@ -134,6 +135,20 @@ class PalletMap:
             )
             self._tracks.append(t)
             return t
+
+    def _absorb(self, track: Track) -> None:
+        """After an update a track may now gate with another one (two tracks opened for the
+        same pallet by an early outlier): merge them into one."""
+        for other in [t for t in self._tracks if t is not track]:
+            d2 = mahalanobis2(_diff(other.pose, track.pose), other.cov + track.cov)
+            if d2 <= self.gate:
+                track.pose, track.cov = covariance_intersection(
+                    track.pose, track.cov, other.pose, other.cov
+                )
+                track.first_seen = min(track.first_seen, other.first_seen)
+                track.seen_by |= other.seen_by
+                track.observations += other.observations
+                self._tracks.remove(other)
 
     def prune(self, now: float | None = None) -> None:
         now = time.time() if now is None else now

@@ -64,6 +64,9 @@ def qualify_laser(
     report: Path | None = typer.Option(None, help="Write the Markdown tables here."),
     figures: Path | None = typer.Option(None, help="Directory for the PNG figures."),
     reps: int | None = typer.Option(None, help="Identifications per configuration."),
+    nees_samples: int | None = typer.Option(None, help="Independent poses for the NEES test."),
+    negatives: int | None = typer.Option(None, help="Scenes without pallets."),
+    random_scenes: int | None = typer.Option(None, help="Random warehouse scenes."),
 ) -> None:
     """Thesis §3.3.3 / Appendix A metric campaign in the simulator; tables on stdout."""
     from dataclasses import replace
@@ -78,6 +81,12 @@ def qualify_laser(
         if reps < 1:
             raise InputError(f"--reps must be ≥ 1, got {reps}")
         cc = replace(cc, reps=reps)
+    for name, v in (("nees_samples", nees_samples), ("negative_scenes", negatives),
+                    ("random_scenes", random_scenes)):
+        if v is not None:
+            if v < 0:
+                raise InputError(f"--{name.replace('_', '-')} must be ≥ 0, got {v}")
+            cc = replace(cc, **{name: v})
     with Progress(transient=True, console=_stderr_console()) as prog:
         tasks: dict[str, int] = {}
 

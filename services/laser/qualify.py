@@ -59,8 +59,8 @@ class CampaignConfig:
     correct_angle_deg: float = 3.0  # thesis: ±3°
 
 
-QUICK = CampaignConfig(reps=4, positions=2, repeat_n=30, nees_samples=45, negative_scenes=10,
-                       random_scenes=6)
+QUICK = CampaignConfig(reps=3, positions=1, repeat_n=20, nees_samples=24, negative_scenes=8,
+                       random_scenes=4)
 
 
 # --------------------------------------------------------------------------- the setup

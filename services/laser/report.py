@@ -50,8 +50,11 @@ def markdown_tables(res: dict) -> str:
              f"3 movements × {cc['positions']} positions ({cc['step']:.2f} m apart) × "
              f"5 orientations × 1/3/5 scans; pallet worn = {cc['worn']}; "
              f"correct = within {100 * cc['correct_distance']:.0f} cm and "
-             f"{cc['correct_angle_deg']:.0f}° of ground truth. Run time "
-             f"{res['elapsed_s'] / 60:.1f} min.", "", "## Overall", ""]
+             f"{cc['correct_angle_deg']:.0f}° of ground truth (the worst identification of a "
+             "request is the one counted, as in the thesis). Run time "
+             f"{res['elapsed_s'] / 60:.1f} min wall, {res.get('cpu_s', float('nan')) / 60:.1f} "
+             "min CPU (one process, one thread, shared machine). Method, choices and limits: "
+             "[laser_method.md](laser_method.md).", "", "## Overall", ""]
     for n in ("1", "3", "5"):
         lines.append(_table(res["overall"][n], f"{n} scan{'s' if n != '1' else ''}, overall"))
     for mv, tabs in res["per_movement"].items():

@@ -163,7 +163,8 @@ def check_forkable(
     approach_margin: float = 0.05,
     tine_margin: float = 0.02,
     entry_margin: float = 0.005,
-    max_curvature: float = 1.25,
+    max_curvature: float = 2.0,
+    min_entry_points: int = 2,
 ) -> ForkableResult:
     """Swept-footprint check. Approach: body inflated by ``approach_margin``, tines by
     ``tine_margin``. Entry:
@@ -176,7 +177,8 @@ def check_forkable(
         reasons.append(path.reason or "no path")
     if path.max_curvature > max_curvature:
         reasons.append(
-            f"path curvature {path.max_curvature:.2f} 1/m exceeds {max_curvature:.2f} 1/m"
+            f"path curvature {path.max_curvature:.2f} 1/m exceeds {max_curvature:.2f} 1/m:"
+            " too close or too far off the pallet axis to align, back off and re-identify"
         )
     app = path.poses[: path.n_approach]
     pts = _near(pts, path.poses, footprint, fork, approach_margin + 0.5)
@@ -201,8 +203,10 @@ def check_forkable(
     h_body = footprint_hits(goal, pts, body, 0.0)
     if h_app.any():
         reasons.append(f"{int(h_app.sum())} scan points inside the footprint swept on the approach")
-    if h_ent.any():
+    if int(h_ent.sum()) >= min_entry_points:
         reasons.append(f"{int(h_ent.sum())} scan points inside the tines' fork-entry sweep")
+    else:  # a lone return at a block edge is a mixed pixel, not an obstruction
+        h_ent[:] = False
     if h_body.any():
         reasons.append(f"{int(h_body.sum())} scan points in front of the body at full insertion")
     return ForkableResult(not reasons, reasons, path, pts[h_app | h_ent | h_body])

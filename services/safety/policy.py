@@ -61,7 +61,8 @@ class SafetyConfig:
     approach_margin: float = 0.05
     tine_margin: float = 0.02
     entry_margin: float = 0.005
-    max_curvature: float = 1.25
+    max_curvature: float = 2.0  # vehicle limit (0.5 m radius at the fork root); assumed
+    min_entry_points: int = 2  # returns needed inside the tines' entry sweep to block it
     require_confirmed: bool = True
     target_gate: float = 1.0  # a target hint selects the pallet within this distance
     path_step: float = 0.02
@@ -150,6 +151,7 @@ def assess(
         tine_margin=config.tine_margin,
         entry_margin=config.entry_margin,
         max_curvature=config.max_curvature,
+        min_entry_points=config.min_entry_points,
     )
     long_dist = -chain.vehicle_T_pallet.inverse().x  # vehicle origin in pallet axes
     return Assessment(fused, chain, safety, region, path, fk, float(long_dist))
@@ -331,6 +333,7 @@ def decide(
                 tine_margin=config.tine_margin,
                 entry_margin=config.entry_margin,
                 max_curvature=config.max_curvature,
+                min_entry_points=config.min_entry_points,
             )
             if fk.forkable:
                 decision = Decision.APPROACH

@@ -14,6 +14,8 @@ import queue
 import time
 from typing import Any
 
+import numpy as np
+
 from forksight.bus import codec
 from forksight.bus.common import calibration, need, put_model
 from forksight.bus.qos import Inbox, reliable_publisher, subscribe
@@ -21,7 +23,9 @@ from forksight.bus.runner import Alive, Service
 from forksight.messages import (
     Decision,
     Flags,
+    FusedIdentification,
     InputRef,
+    LaserIdentification,
     PickDecision,
     PickRequest,
     Timestamp,
@@ -41,6 +45,20 @@ def unavailable(req: PickRequest, reasons: list[str], config_version: str) -> Pi
     )
 
 
+def _warm_up(decide, cal, pconf) -> None:
+    """The policy's first real call builds its caches (admissible region, path tables:
+    ~1.6 s); do it on a throw-away request so the first pick does not pay for it. The result
+    is discarded: it is never published or logged."""
+    li = LaserIdentification(
+        x=2.5, y=0.0, theta=0.0, covariance=np.diag([1e-4, 1e-4, 1e-4]).tolist()
+    )
+    f = FusedIdentification(laser=li, distance=2.5, visible=True, confirmed=True)
+    try:
+        decide(PickRequest(agv="warm-up"), [f], cal, config=pconf)
+    except Exception as exc:  # noqa: BLE001 — a real request will report it properly
+        log.warning("warm-up decide failed: %s", exc)
+
+
 def run(cfg: dict[str, Any]) -> None:
     decide = need("services.safety.policy", "decide")
     sc = cfg["safety"]
@@ -49,6 +67,7 @@ def run(cfg: dict[str, Any]) -> None:
     cal = calibration(cfg)
     pconf = need("services.safety.policy", "SafetyConfig")(**(sc.get("config") or {}))
     version = need("services.safety.policy", "config_version")(cal, pconf)
+    _warm_up(decide, cal, pconf)  # before the liveliness token: "alive" means ready
     with Service("safety", cfg) as svc:
         k = svc.keys
         fused_in, scan_in = Inbox(ring=False), Inbox(size=1)

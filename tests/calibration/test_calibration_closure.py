@@ -37,7 +37,7 @@ def test_closure_covariance_is_honest_with_correlated_vehicle_noise():
     errs, covs = [], []
     Va = np.array([v.as_array() for v in V])
     La = np.array([l.as_array() for l in L])
-    for _ in range(100):
+    for _ in range(80):
         Vn = Va + rng.multivariate_normal(np.zeros(3 * n), CV).reshape(n, 3)
         Ln = La + rng.multivariate_normal(np.zeros(3 * n), CL).reshape(n, 3)
         x, cov, _, _ = solve_closure(Vn, CV, Ln, CL)

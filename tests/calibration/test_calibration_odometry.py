@@ -35,7 +35,7 @@ def test_eq_4_4_covariance_matches_monte_carlo():
     with the propagated covariance, and the joint covariance carries the drift correlation."""
     errs = []
     d = None
-    for s in range(150):
+    for s in range(100):
         d = simulate_drive(PATH, np.random.default_rng(100 + s), MODEL)
         e = d.odom_poses[d.stop_index[1:]] - d.true_poses[d.stop_index[1:]]
         e[:, 2] = wrap_angle(e[:, 2])

@@ -4,6 +4,7 @@ KPIs, alerts, liveliness history, kept images."""
 from __future__ import annotations
 
 import json
+import os
 
 import cv2
 import numpy as np
@@ -67,6 +68,13 @@ def _scene_decision(seed: int = 4):
 def app(tmp_path):
     cfg = load_config(None)
     cfg["gateway"]["db"] = str(tmp_path / "gw.db")
+    q = tmp_path / "qual"
+    q.mkdir()
+    (q / "laser.md").write_text("# Laser\n\n| a | b |\n|---|---|\n| 1 | 2 |\n")
+    (q / "laser.json").write_text(json.dumps({"all": {"requests": 10, "true": 9}}))
+    (q / "broken.json").write_text("{not json")
+    cfg["gateway"]["dashboard"] = {"qualification_dir": str(q),
+                                   "alerts": {"impact_rate": {"max": 0.01, "min_samples": 2}}}
     gw = Gateway(cfg, connect_bus=False)
     with TestClient(create_app(gw)) as c:
         c.gw = gw
@@ -150,6 +158,13 @@ def test_camera_picture_draws_red_laser_and_blue_camera_ellipses(tmp_path):
     ok, png = cv2.imencode(".png", gray)
     store.add(AGV, "img1", "png", 1024, 768, png.tobytes())
     assert store.keep(dec["id"], AGV, "img1") and not store.keep("x", AGV, "unknown")
+    small = ImageStore(tmp_path / "few", max_kept=2)  # retention: only the newest are kept
+    small.add(AGV, "img1", "png", 1024, 768, png.tobytes())
+    for i in range(4):
+        assert small.keep(f"d{i}", AGV, "img1")
+        os.utime(small.path(f"d{i}"), (1000.0 + i, 1000.0 + i))
+    small._prune()
+    assert sorted(p.stem for p in small.dir.glob("*.jpg")) == ["d2", "d3"]
     img = store.load(dec["id"])
     assert img.shape == (768, 1024, 3)
     out = camera_picture(DecisionData(dec, {"fused": fb}, img))
@@ -223,12 +238,15 @@ def test_timeseries_alerts_floorplan_qualification_endpoints(app):
     assert len(ts["t"]) == 6 and sum(ts["series"]["requests"]) == 1
     assert app.get("/api/v1/kpis/timeseries?window=bad").status_code == 422
     al = app.get("/api/v1/alerts?window=24h").json()
-    assert al["rules"]["impact_rate"]["max"] == 0.0 and isinstance(al["alerts"], list)
+    assert al["rules"]["impact_rate"] == {"max": 0.01, "min_samples": 2}  # from the config
+    assert al["rules"]["efficiency"] == DEFAULT_ALERTS["efficiency"]
     fp = app.get("/api/v1/floorplan").json()
     assert fp["frame_id"] == "world" and any(o["kind"] == "wall" for o in fp["objects"])
     assert "epal" in fp["profiles"]
-    q = app.get("/api/v1/qualification").json()
-    assert isinstance(q["files"], list)
+    q = {f["name"]: f for f in app.get("/api/v1/qualification").json()["files"]}
+    assert q["laser.md"]["markdown"].startswith("# Laser")
+    assert q["laser.json"]["data"]["all"]["true"] == 9
+    assert "unreadable" in q["broken.json"]["error"]
     assert app.get("/api/v1/identifications/latest").json()["items"] == []
     for page in ("/", "/live", "/map", "/qualification", f"/decisions/{d.id}"):
         r = app.get(page)

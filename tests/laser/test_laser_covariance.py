@@ -80,10 +80,13 @@ def test_nees_on_simulated_worn_pallets() -> None:
     assert len(E) >= 50
     ok, mean, band = nees_consistent(E, C)
     assert 0.7 * band[0] <= mean <= 1.5 * 3.0, (mean, band)
-    # the same errors against a covariance that ignores the model tolerance fail badly
+    # leaving the wear tolerance out of cov(z) would claim far too small a covariance (and
+    # the residual gate then rejects the pallet: the tolerance is part of the error)
     cfg0 = cfg.with_(tolerance_scale=0.0)
     sc = pallet_in_front(np.random.default_rng(1), 2.5, 0.2, 10.0)
     scans, truth = laser_pose_scans(sc, Pose2(), 5, np.random.default_rng(2))
-    d0 = [x for x in identify_prepared(prepare(scans, cfg0), PROFILE, cfg0) if x.accepted]
-    d1 = [x for x in identify_prepared(prepare(scans, cfg), PROFILE, cfg) if x.accepted]
-    assert d0 and d1 and np.trace(d0[0].covariance) < 0.5 * np.trace(d1[0].covariance)
+    prep = prepare(scans, cfg)
+    d0 = [x for x in identify_prepared(prep, PROFILE, cfg0) if np.all(np.isfinite(x.covariance))]
+    d1 = [x for x in identify_prepared(prep, PROFILE, cfg) if x.accepted]
+    assert d0 and d1
+    assert np.trace(d0[0].covariance) < 0.5 * np.trace(d1[0].covariance)

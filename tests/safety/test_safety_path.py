@@ -59,7 +59,7 @@ def test_forkable_and_blocked():
     face_x = goal.x + 1.25
     face = np.array([[face_x, y] for y in (-0.35, -0.30, -0.0725, 0.0, 0.0725, 0.30, 0.35)])
     assert check_forkable(p, face, FORK).forkable
-    r = check_forkable(p, np.vstack([face, [face_x + 0.3, 0.18]]), FORK)
+    r = check_forkable(p, np.vstack([face, [face_x + 0.3, 0.18], [face_x + 0.3, 0.2]]), FORK)
     assert not r.forkable and any("fork-entry" in s for s in r.reasons)
     # a sharp turn exceeds the curvature limit
     p2 = plan_path(Pose2(), Pose2(0.6, 1.2, np.pi / 2), 0.0)

@@ -116,10 +116,13 @@ def test_obstacle_on_the_path_is_not_forkable(calibration):
 
 def test_something_in_the_opening_blocks_the_entry(calibration):
     f = make_fused(3.0, 0.0, 0.0, GOOD_ID)
-    opening = np.array([[3.05, 0.19]])  # inside the left opening, just behind the face
-    d = decide(PickRequest(), [f], calibration, opening)
+    box = np.array([[3.05, 0.17], [3.05, 0.19], [3.05, 0.21]])  # an object in the left opening
+    d = decide(PickRequest(), [f], calibration, box)
     assert d.decision == Decision.REJECT
     assert any("fork-entry" in r for r in d.reasons)
+    # one lone return there (a mixed pixel at a block edge) does not block it
+    d = decide(PickRequest(), [f], calibration, box[:1])
+    assert d.decision == Decision.PICK
 
 
 def test_approach_then_reject_by_probability(calibration):

@@ -134,6 +134,23 @@ def test_unknown_agv_is_503_not_a_hang(fleet):
     assert "ghost" in r.json()["detail"]
 
 
+def test_frozen_safety_service_is_504_within_timeout(fleet):
+    """A safety process that is alive (token still there) but not answering: SIGSTOP it."""
+    import signal
+
+    p = fleet.procs[f"{AGV}-safety"].popen
+    p.send_signal(signal.SIGSTOP)
+    try:
+        r = httpx.post(
+            f"{fleet.url}/api/v1/agvs/{AGV}/pick-requests", json={"timeout_s": 0.5}, timeout=10
+        )
+    finally:
+        p.send_signal(signal.SIGCONT)
+    assert r.status_code == 504, r.text
+    assert "did not answer" in r.json()["detail"]
+    wait_for(lambda: pick(fleet.url).status_code == 200, 20, "safety to answer again")
+
+
 def test_laser_down_rejects_then_recovers(fleet):
     fleet.procs[f"{AGV}-laser"].kill()  # a crash, not a clean stop
     wait_for(lambda: "laser" not in alive(fleet.url).get(AGV, {}), 20, "laser liveliness to drop")

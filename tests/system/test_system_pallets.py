@@ -79,3 +79,20 @@ def test_zone_filter_and_expiry():
     other = "B" if zone == "A" else "A"
     assert len(m.snapshot(zone, now=1.0)) == 1 and m.snapshot(other, now=1.0) == []
     assert m.snapshot(now=20.0) == []
+
+
+def test_two_tracks_of_one_pallet_merge_once_they_gate():
+    m = PalletMap()
+    pose, cov = chain(WV, CV, VL, CL, LP, CP)
+    sd = np.sqrt(np.diag(cov))
+    m.update("a1", pose, cov, now=0.0)
+    m.update("a2", pose + 8 * sd * np.array([0.0, 1.0, 0.0]), cov, now=1.0)  # outlier: new track
+    assert len(m) == 2
+    # observations nearer the second track pull it back until the two tracks gate
+    for k, off in enumerate((6.0, 5.0, 4.5, 4.0, 3.5, 3.0)):
+        m.update("a2", pose + off * sd * np.array([0.0, 1.0, 0.0]), cov, now=2.0 + k)
+        if len(m) == 1:
+            break
+    assert len(m) == 1
+    t = m.snapshot(now=10.0)[0]
+    assert t["seen_by"] == ["a1", "a2"] and t["observations"] == 3 + k
