@@ -70,47 +70,85 @@ def laser_model(name: str) -> LaserModel:
     return LASER_MODELS[name]
 
 
+def _candidate_pairs(
+    scene: Scene, origins: np.ndarray, dirs: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(ray, box) pairs that can possibly hit, by a conservative 2D test: the ray's azimuth
+    must fall inside the angular extent of the box footprint seen from the rays' mean origin,
+    the footprint inflated by the origins' spread (a moving vehicle). Exact slab tests then
+    run on these pairs only, so the result equals the all-pairs cast."""
+    o2 = origins[:, :2]
+    ref = o2.mean(axis=0)
+    spread = float(np.sqrt(((o2 - ref) ** 2).sum(axis=1)).max()) + 1e-6
+    c, s = np.cos(scene.yaws), np.sin(scene.yaws)
+    hx = scene.sizes[:, 0] / 2 + spread
+    hy = scene.sizes[:, 1] / 2 + spread
+    rel_c = scene.centers[:, :2] - ref
+    # reference point in each box's frame: inside the inflated footprint → every ray is a candidate
+    lx = c * rel_c[:, 0] + s * rel_c[:, 1]
+    ly = -s * rel_c[:, 0] + c * rel_c[:, 1]
+    inside = (np.abs(lx) <= hx) & (np.abs(ly) <= hy)
+    sx = np.array([1.0, 1.0, -1.0, -1.0])
+    sy = np.array([1.0, -1.0, 1.0, -1.0])
+    cx = rel_c[:, None, 0] + c[:, None] * sx * hx[:, None] - s[:, None] * sy * hy[:, None]
+    cy = rel_c[:, None, 1] + s[:, None] * sx * hx[:, None] + c[:, None] * sy * hy[:, None]
+    ac = np.arctan2(rel_c[:, 1], rel_c[:, 0])
+    off = np.pi - np.mod(np.pi - (np.arctan2(cy, cx) - ac[:, None]), 2.0 * np.pi)
+    lo = off.min(axis=1) - 1e-9
+    hi = off.max(axis=1) + 1e-9
+    horiz = np.hypot(dirs[:, 0], dirs[:, 1])
+    az = np.arctan2(dirs[:, 1], dirs[:, 0])
+    d = np.pi - np.mod(np.pi - (az[:, None] - ac[None, :]), 2.0 * np.pi)
+    cand = ((d >= lo) & (d <= hi)) | inside[None, :] | (horiz < 1e-6)[:, None]
+    return np.nonzero(cand)
+
+
 def ray_cast(
     scene: Scene, origins: np.ndarray, dirs: np.ndarray, max_range: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Distance to the first hit of each ray (NaN = none) and the index of the box hit
     (−1 = floor or none). ``origins``/``dirs`` are (M, 3) in world coordinates; the floor is
-    the plane z = 0. Slab test in every box's own frame, all rays × all boxes at once."""
+    the plane z = 0. Slab test in every box's own frame, on the (ray, box) pairs that survive
+    a conservative angular culling (exact: same answer as testing all pairs)."""
     m = origins.shape[0]
     best = np.full(m, np.inf)
     idx = np.full(m, -1, dtype=int)
     if len(scene):
-        c, s = np.cos(scene.yaws), np.sin(scene.yaws)
+        ri, bj = _candidate_pairs(scene, origins, dirs)
+        c, s = np.cos(scene.yaws)[bj], np.sin(scene.yaws)[bj]
         # world → box-local rotation (about z) applied to origins and directions
-        rel = origins[:, None, :] - scene.centers[None, :, :]  # (M, N, 3)
-        ox = c * rel[..., 0] + s * rel[..., 1]
-        oy = -s * rel[..., 0] + c * rel[..., 1]
-        oz = rel[..., 2]
-        dx = c[None] * dirs[:, None, 0] + s[None] * dirs[:, None, 1]
-        dy = -s[None] * dirs[:, None, 0] + c[None] * dirs[:, None, 1]
-        dz = np.broadcast_to(dirs[:, None, 2], dx.shape)
-        half = scene.sizes[None] / 2
+        rel = origins[ri] - scene.centers[bj]
+        ox = c * rel[:, 0] + s * rel[:, 1]
+        oy = -s * rel[:, 0] + c * rel[:, 1]
+        oz = rel[:, 2]
+        dx = c * dirs[ri, 0] + s * dirs[ri, 1]
+        dy = -s * dirs[ri, 0] + c * dirs[ri, 1]
+        dz = dirs[ri, 2]
+        half = scene.sizes[bj] / 2
         with np.errstate(divide="ignore", invalid="ignore"):
             tmin = np.full(ox.shape, -np.inf)
             tmax = np.full(ox.shape, np.inf)
-            for o, d, h in ((ox, dx, half[..., 0]), (oy, dy, half[..., 1]), (oz, dz, half[..., 2])):
+            for o, d, h in ((ox, dx, half[:, 0]), (oy, dy, half[:, 1]), (oz, dz, half[:, 2])):
                 t1 = (-h - o) / d
                 t2 = (h - o) / d
-                lo = np.where(
-                    np.abs(d) < 1e-12, np.where(np.abs(o) <= h, -np.inf, np.inf), np.minimum(t1, t2)
-                )
-                hi = np.where(
-                    np.abs(d) < 1e-12, np.where(np.abs(o) <= h, np.inf, -np.inf), np.maximum(t1, t2)
-                )
+                flat = np.abs(d) < 1e-12
+                inside = np.abs(o) <= h
+                lo = np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
+                hi = np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
                 tmin = np.maximum(tmin, lo)
                 tmax = np.minimum(tmax, hi)
         hit = (tmax >= tmin) & (tmax > 1e-6)
         t = np.where(hit, np.where(tmin > 1e-6, tmin, np.inf), np.inf)
-        j = np.argmin(t, axis=1)
-        tj = t[np.arange(m), j]
-        better = tj < best
-        best[better] = tj[better]
-        idx[better] = j[better]
+        keep = np.isfinite(t)
+        ri, bj, t = ri[keep], bj[keep], t[keep]
+        if t.size:
+            # nearest hit per ray; ties go to the lowest box index
+            order = np.lexsort((bj, t, ri))
+            r_sorted = ri[order]
+            first = np.r_[True, r_sorted[1:] != r_sorted[:-1]]
+            sel = order[first]
+            best[ri[sel]] = t[sel]
+            idx[ri[sel]] = bj[sel]
     with np.errstate(divide="ignore", invalid="ignore"):
         tf = np.where(dirs[:, 2] < -1e-9, -origins[:, 2] / dirs[:, 2], np.inf)
     floor = tf < best
