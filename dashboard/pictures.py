@@ -123,8 +123,8 @@ def camera_picture(d: DecisionData) -> bytes:
 
 
 def _crop(img: np.ndarray, fused: list[FusedIdentification]) -> tuple[np.ndarray, tuple]:
-    """Zoom on the ellipses (they are tens of pixels wide): half the image width at least, 3×
-    the camera box, centred on the projection / peak; aspect of the image kept."""
+    """Zoom on the ellipses (they are tens of pixels wide): 40 % of the image width at least,
+    1.4× the camera box, centred on the projection / peak; aspect of the image kept."""
     h, w = img.shape[:2]
     pts, widths = [], []
     for f in fused:
@@ -137,7 +137,7 @@ def _crop(img: np.ndarray, fused: list[FusedIdentification]) -> tuple[np.ndarray
     if not pts:
         return img, (0, 0)
     cu, cv = np.mean(np.asarray(pts, float), axis=0)
-    cw = int(min(w, max(w / 2, 3 * max(widths, default=0))))
+    cw = int(min(w, max(0.4 * w, 1.4 * max(widths, default=0))))
     ch = int(round(cw * h / w))
     u0 = int(np.clip(cu - cw / 2, 0, w - cw))
     v0 = int(np.clip(cv - ch / 2, 0, h - ch))

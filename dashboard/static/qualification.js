@@ -101,16 +101,18 @@ function markdown(text) {
       html += `<table class="md"><thead><tr>${head.map(h => `<th>${inline(h)}</th>`).join("")}` +
         `</tr></thead><tbody>${rows.map(r => `<tr>${r.map(c => `<td class="${num(c) ? "num" : ""}">` +
         `${inline(c)}</td>`).join("")}</tr>`).join("")}</tbody></table>`;
-    } else if (/^\s*[-*] /.test(l)) {
-      html += "<ul>";
-      while (i < lines.length && /^\s*[-*] /.test(lines[i])) {
-        let item = lines[i++].replace(/^\s*[-*] /, "");
-        while (i < lines.length && /^\s{2,}\S/.test(lines[i]) && !/^\s*[-*] /.test(lines[i])) {
+    } else if (/^\s*([-*]|\d+\.) /.test(l)) {
+      const tag = /^\s*\d+\. /.test(l) ? "ol" : "ul";
+      const bullet = tag === "ol" ? /^\s*\d+\. / : /^\s*[-*] /;
+      html += `<${tag}>`;
+      while (i < lines.length && bullet.test(lines[i])) {
+        let item = lines[i++].replace(bullet, "");
+        while (i < lines.length && /^\s{2,}\S/.test(lines[i]) && !bullet.test(lines[i])) {
           item += " " + lines[i++].trim();
         }
         html += `<li>${inline(item)}</li>`;
       }
-      html += "</ul>";
+      html += `</${tag}>`;
     } else if (l.trim().startsWith("```")) {
       let code = "";
       i++;
@@ -120,7 +122,7 @@ function markdown(text) {
     } else if (l.trim()) {
       let para = l;
       i++;
-      while (i < lines.length && lines[i].trim() && !/^(#|\||\s*[-*] |```)/.test(lines[i].trim())) {
+      while (i < lines.length && lines[i].trim() && !/^(#|\||[-*] |\d+\. |```)/.test(lines[i].trim())) {
         para += " " + lines[i++];
       }
       html += `<p>${inline(para)}</p>`;

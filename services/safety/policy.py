@@ -122,9 +122,10 @@ def assess(
     fused: FusedIdentification,
     calibration: Calibration,
     scan_points: ArrayLike,
-    config: SafetyConfig = SafetyConfig(),
+    config: SafetyConfig | dict | None = None,
 ) -> Assessment:
     """Measurement chain, safety probability, path and footprint for one identification."""
+    config = _as_config(config)
     pallet = pallet_profile(fused.laser.profile or calibration.pallet_profile)
     fork = fork_profile(calibration.fork_profile)
     standoff = fork.tine_length + config.standoff_margin
@@ -155,6 +156,15 @@ def assess(
     )
     long_dist = -chain.vehicle_T_pallet.inverse().x  # vehicle origin in pallet axes
     return Assessment(fused, chain, safety, region, path, fk, float(long_dist))
+
+
+def _as_config(config: SafetyConfig | dict | None) -> SafetyConfig:
+    if isinstance(config, dict):  # e.g. straight from a YAML section
+        try:
+            return SafetyConfig(**config)
+        except TypeError as exc:
+            raise InputError(f"safety config: {exc}") from exc
+    return config or SafetyConfig()
 
 
 def _p_at_standoff(
@@ -236,12 +246,7 @@ def decide(
     check runs on no points and the reasons say so.
     """
     t0 = time.perf_counter()
-    if isinstance(config, dict):  # e.g. straight from a YAML section
-        try:
-            config = SafetyConfig(**config)
-        except TypeError as exc:
-            raise InputError(f"safety config: {exc}") from exc
-    config = config or SafetyConfig()
+    config = _as_config(config)
     no_points_note = None
     if scan_points is None:
         if scan is not None:

@@ -6,9 +6,11 @@ e = [x, y, θ] in the reference pose's axes, then drives straight along its own 
 (X₀ = x − standoff, o = lateral coordinate of the side in the fork frame); the blocks that
 bound a tine's opening are missed iff that line stays inside the opening at the two check
 points of Fig. 6.5: P₁ on the front face and P₂ at the deepest block depth the tine tip
-reaches. Two sides × two tines × two check points = the thesis's eight boundary functions;
-their intersection is the region. The region is also convex in practice, so the polygon
-through the boundary intersections (Fig. 6.11) lies inside it.
+reaches (taken at the deeper tip corner: conservative by ≤ w·sinθ). Two sides × two tines ×
+two check points = the thesis's eight boundary functions; their intersection is the region.
+The region is nearly convex: chords between boundary intersections (the polygon of Fig.
+6.11) stray outside by micrometres, so the polygon is shrunk about the origin until it lies
+inside. The carriage (fork root) must also stop before the face: ``x_max``.
 """
 
 from __future__ import annotations
