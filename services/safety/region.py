@@ -252,14 +252,24 @@ class AdmissibleRegion:
         so the polygon is a true inner approximation."""
         t = np.linspace(0.0, 1.0, per_edge)[:, None]
         edge = np.vstack([P[i] + t * (P[(i + 1) % len(P)] - P[i]) for i in range(len(P))])
-        shrinks = np.array([0.0, 1e-7, 1e-6, 1e-5, 3e-5, 1e-4, 2e-4, 5e-4, 1e-3, 3e-3, 1e-2, 3e-2])
-        q = edge[None] * (1.0 - shrinks[:, None, None])  # all candidates in one evaluation
-        lo, up = self.y_bounds(q[..., 1].ravel(), xs)
-        ok = ((q[..., 0].ravel() >= lo) & (q[..., 0].ravel() <= up)).reshape(len(shrinks), -1)
-        good = np.flatnonzero(ok.all(axis=1))
-        if good.size:
-            return P * (1.0 - shrinks[good[0]])
-        return P * 0.9
+        lo, up = self.y_bounds(edge[:, 1], xs)
+        viol = np.maximum(np.maximum(edge[:, 0] - up, lo - edge[:, 0]), 0.0)
+        if not viol.any():
+            return P
+        # scaling by (1 − s) gains about s · (tangent intercept) ≈ s · (margin at θ = 0) of
+        # margin on a near-linear boundary: first guess twice what that needs
+        lo0, up0 = self.y_bounds(np.zeros(1), xs)
+        c0 = float(min(up0[0], -lo0[0]))
+        if c0 <= 0.0:
+            return P
+        shrink = min(0.05, 2.0 * float(viol.max()) / c0 + 1e-9)
+        for _ in range(8):
+            q = edge * (1.0 - shrink)
+            lo, up = self.y_bounds(q[:, 1], xs)
+            if np.all((q[:, 0] >= lo) & (q[:, 0] <= up)):
+                return P * (1.0 - shrink)
+            shrink = min(0.5, 2.0 * shrink)
+        return P * (1.0 - shrink)
 
     def exact_area(self, xs: ArrayLike = (0.0,), n: int = 20001) -> float:
         """Area of the region bounded by the nonlinear functions (integral of the y width)."""
