@@ -250,8 +250,9 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
     if draw_dir is not None:
         draw_dir.mkdir(parents=True, exist_ok=True)
         for name, (img, idents) in examples.items():
-            cv2.imwrite(str(draw_dir / f"camera_{name}.png"), draw_identifications(img, idents))
-        out["examples"] = sorted(f"camera_{n}.png" for n in examples)
+            cv2.imwrite(str(draw_dir / f"camera_{name}.jpg"), draw_identifications(img, idents),
+                        [cv2.IMWRITE_JPEG_QUALITY, 88])
+        out["examples"] = sorted(f"camera_{n}.jpg" for n in examples)
     return out
 
 

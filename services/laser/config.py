@@ -19,6 +19,10 @@ class LaserConfig:
     # --- sensor noise (datasheet: ±2 cm range accuracy ≈ 2σ, 0.05° bearing; eq. 3.4)
     sigma_rho: float = 0.010
     sigma_phi_deg: float = 0.05
+    # beam divergence (full cone, scanner datasheet): a return comes from somewhere in the
+    # beam footprint, so its range is uncertain by the model's range spread over the cone
+    # (grazing faces, corners, edges: mixed pixels); the same in every scan, not averaged
+    beam_divergence_deg: float = 0.20
     # --- clustering (half the fork opening, 11.4 cm for EPAL, when None)
     cluster_threshold: float | None = None
     max_cluster_extent: float = 0.75  # longer clusters (walls) cannot hold a face block

@@ -17,13 +17,16 @@ from .model import PalletModel
 
 
 def censi_covariance(hits: RayHits, variance: np.ndarray, sigma_rho: np.ndarray,
-                     sigma_phi: np.ndarray, model: PalletModel) -> np.ndarray:
+                     sigma_phi: np.ndarray, model: PalletModel,
+                     footprint_var: np.ndarray | None = None) -> np.ndarray:
     """3×3 covariance of [x, y, θ] from the coupled points' hits (r = ρ − ρ_model)."""
     Jx = -hits.d_pose  # ∂r/∂x
     w = 1.0 / variance  # W: the weights actually used in the minimisation
     H = Jx.T @ (w[:, None] * Jx)  # ½ ∂²J/∂x²
     G = w[:, None] * Jx  # W Jx
     s_laser = sigma_rho**2 + (hits.d_phi * sigma_phi) ** 2  # ∂r/∂ρ = 1, ∂r/∂φ = −∂ρ_m/∂φ
+    if footprint_var is not None:  # beam footprint: independent per beam, like the noise
+        s_laser = s_laser + footprint_var
     M = G.T @ (s_laser[:, None] * G)
     # block tolerance terms: Jqᵀ G summed per block (∂r/∂q = −∂ρ_m/∂q)
     blk = model.block[hits.edge]

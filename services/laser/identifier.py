@@ -19,7 +19,7 @@ from .config import LaserConfig
 from .covariance import censi_covariance
 from .matching import MatchResult, first_hits, match, ray_cast_model, residual_variance
 from .model import PalletModel, pallet_model
-from .preprocess import PreparedScan, prepare
+from .preprocess import PreparedScan, bearing_sigma, prepare
 from .segments import segment_scan
 
 
@@ -99,7 +99,7 @@ def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     grazing = d_along > 1.0 / np.tan(np.deg2rad(cfg.min_expected_grazing_deg))
     expected = hit & (along > corner) & (robust_edge >= 0) & ~grazing
     srho = cfg.sigma_rho / np.sqrt(prep.n_scans)
-    sphi = np.deg2rad(cfg.sigma_phi_deg) / np.sqrt(prep.n_scans)
+    sphi = float(bearing_sigma(cfg, prep.n_scans))
     var = residual_variance(h, np.full(phi.size, srho), np.full(phi.size, sphi), model)
     tolr = cfg.outlier_sigma * np.sqrt(var) + 0.01
     meas = np.where(np.isfinite(rho), rho, np.inf)
@@ -155,7 +155,8 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
     m: MatchResult = match(prep.rho[roi], prep.phi[roi], prep.sigma_rho[roi],
                            prep.sigma_phi[roi], cand.pose, model, cfg.association_gate,
                            cfg.outlier_sigma, cfg.icp_iterations,
-                           min_grazing_deg=cfg.min_match_grazing_deg, corner=cfg.corner_margin)
+                           min_grazing_deg=cfg.min_match_grazing_deg, corner=cfg.corner_margin,
+                           half_divergence=np.deg2rad(cfg.beam_divergence_deg) / 2)
     pose = m.pose.copy()
     pose[2] = wrap_angle(pose[2])
     n_c = int(m.coupled.size)
@@ -183,7 +184,7 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
                          ["few coupled points" if n_c < cfg.min_coupled_points else "LM failed"],
                          q, cand.pose)
     cov = censi_covariance(m.hits, m.variance, prep.sigma_rho[roi][m.coupled],
-                           prep.sigma_phi[roi][m.coupled], model)
+                           prep.sigma_phi[roi][m.coupled], model, m.footprint_var)
     chi2 = float(np.mean(m.residual**2 / m.variance))
     q["residual_rms"] = float(np.sqrt(np.mean(m.residual**2)))
     q["residual_chi2"] = chi2

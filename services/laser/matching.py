@@ -127,6 +127,22 @@ def residual_variance(h: RayHits, sigma_rho: np.ndarray, sigma_phi: np.ndarray,
     return sigma_rho**2 + (h.d_phi * sigma_phi) ** 2 + (h.d_q**2 * qv).sum(axis=1)
 
 
+def footprint_variance(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
+                       rho_c: np.ndarray, half: float) -> np.ndarray:
+    """Range variance from the beam footprint: the return comes from somewhere in the cone
+    φ ± half (a grazing face, a corner, an edge with its mixed pixels), so the range is
+    taken uniform over the spread of the model ranges across the cone (spread²/12; on a
+    plane this is (∂ρ/∂φ · divergence)²/12). inf where part of the cone misses the model:
+    there the other surface is unknown and the point cannot be weighted honestly."""
+    if half <= 0:
+        return np.zeros(phi.size)
+    _, lo = first_hits(phi - half, pose, model)
+    _, hi = first_hits(phi + half, pose, model)
+    with np.errstate(invalid="ignore"):
+        spread = np.maximum.reduce([np.abs(hi - lo), np.abs(hi - rho_c), np.abs(lo - rho_c)])
+    return np.where(np.isfinite(spread), spread**2 / 12.0, np.inf)
+
+
 @dataclass
 class MatchResult:
     pose: np.ndarray
@@ -136,6 +152,7 @@ class MatchResult:
     variance: np.ndarray  # their σ²
     iterations: int
     success: bool
+    footprint_var: np.ndarray  # beam-footprint part of ``variance``
 
 
 def edge_range(phi: np.ndarray, pose: np.ndarray, model: PalletModel, edge: np.ndarray
@@ -184,12 +201,14 @@ def _lm(rho: np.ndarray, phi: np.ndarray, sd: np.ndarray, edge: np.ndarray,
 def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np.ndarray,
           pose0: np.ndarray, model: PalletModel, gate: float, outlier_sigma: float,
           max_iter: int, margin: float = 0.0, min_grazing_deg: float = 0.0,
-          corner: float = 0.0) -> MatchResult:
+          corner: float = 0.0, half_divergence: float = 0.0) -> MatchResult:
     """ICP-like loop: associate every beam with the edge it hits, keep the points within
     ``gate`` metres (thesis: 20 cm) and, after the first pass, within ``outlier_sigma``
     Mahalanobis distance; LM; repeat until the coupled set and association settle.
     Hits flatter than ``min_grazing_deg`` are left out: there the range is so nonlinear in
-    the pose (and the beam footprint so smeared) that first-order weights would lie."""
+    the pose (and the beam footprint so smeared) that first-order weights would lie.
+    With ``half_divergence`` every point also carries its beam-footprint variance
+    (``footprint_variance``); a beam whose cone leaves the model is not coupled."""
     cot_max = 1.0 / np.tan(np.deg2rad(min_grazing_deg)) if min_grazing_deg > 0 else np.inf
     pose = np.asarray(pose0, dtype=float).copy()
     total, success = 0, True
@@ -203,8 +222,10 @@ def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np
             ok &= np.abs(h.d_phi) <= cot_max * np.where(np.isfinite(h.rho), h.rho, 0.0)
             # near a corner the real (worn) block may put the beam on the other face
             ok &= np.minimum(h.lam, 1.0 - h.lam) * np.nan_to_num(h.edge_len) >= corner
+        fpv = footprint_variance(phi, pose, model, h.rho, half_divergence)
+        ok &= np.isfinite(fpv)
         if it > 0:
-            sd = np.sqrt(residual_variance(h, sigma_rho, sigma_phi, model))
+            sd = np.sqrt(residual_variance(h, sigma_rho, sigma_phi, model) + fpv)
             ok &= np.abs(res) <= outlier_sigma * sd
         new = np.nonzero(ok)[0]
         if it > 0 and np.array_equal(new, sel) and np.array_equal(h.edge[new], edge_sel):
@@ -212,12 +233,13 @@ def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np
         sel, edge_sel = new, h.edge[new]
         if sel.size < 4:
             return MatchResult(pose, sel, edge_hits(phi[sel], pose, model, edge_sel),
-                               np.zeros(0), np.zeros(0), total, False)
+                               np.zeros(0), np.zeros(0), total, False, np.zeros(0))
+        fp_sel = fpv[sel]
         hs = edge_hits(phi[sel], pose, model, edge_sel)
-        sd = np.sqrt(residual_variance(hs, sigma_rho[sel], sigma_phi[sel], model))
+        sd = np.sqrt(residual_variance(hs, sigma_rho[sel], sigma_phi[sel], model) + fp_sel)
         pose, nfev, success = _lm(rho[sel], phi[sel], sd, edge_sel, pose, model)
         total += nfev
     hs = edge_hits(phi[sel], pose, model, edge_sel)
     res = rho[sel] - hs.rho
-    var = residual_variance(hs, sigma_rho[sel], sigma_phi[sel], model)
-    return MatchResult(pose, sel, hs, res, var, total, success)
+    var = residual_variance(hs, sigma_rho[sel], sigma_phi[sel], model) + fp_sel
+    return MatchResult(pose, sel, hs, res, var, total, success, fp_sel)

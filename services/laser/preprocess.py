@@ -51,6 +51,11 @@ def average_ranges(scans: Sequence[LaserScan], cfg: LaserConfig) -> tuple[np.nda
     return mean, cnt
 
 
+def bearing_sigma(cfg: LaserConfig, n_scans: np.ndarray | float) -> np.ndarray:
+    """σφ of a point: bearing noise, independent per scan, averaged (eq. 3.4)."""
+    return np.deg2rad(cfg.sigma_phi_deg) / np.sqrt(np.asarray(n_scans, dtype=float))
+
+
 def prepare(scans: Sequence[LaserScan], cfg: LaserConfig) -> PreparedScan:
     rho_all, cnt = average_ranges(scans, cfg)
     first = scans[0]
@@ -60,7 +65,7 @@ def prepare(scans: Sequence[LaserScan], cfg: LaserConfig) -> PreparedScan:
     phi = phi_all[ok]
     n = cnt[ok].astype(float)
     s_rho = cfg.sigma_rho / np.sqrt(n)  # averaging independent scans
-    s_phi = np.deg2rad(cfg.sigma_phi_deg) / np.sqrt(n)
+    s_phi = bearing_sigma(cfg, n)
     pts = np.stack([rho * np.cos(phi), rho * np.sin(phi)], axis=1)
     cov = polar_to_cartesian_cov(rho, phi, s_rho, s_phi)  # eq. 3.4–3.8
     inc = (first.end_angle - first.start_angle) / max(first.ranges.size - 1, 1)
