@@ -64,3 +64,29 @@ def test_compensated_covariance_is_honest():
 def test_match_by_time():
     pairs = match_by_time([0, 100, 250, 1000], [90, 240, 30], max_dt_ns=50)
     assert pairs == [(0, 2, 30), (1, 0, -10), (2, 1, -10)]
+
+
+def test_compensation_agrees_with_the_simulator_camera_at_image_time():
+    """A moving, asynchronous scenario: the laser pose compensated to the camera instant and
+    projected must land where the simulator's camera (pose at scan time + asynchrony) sees
+    the face centre at the scan plane; uncompensated it is several pixels off."""
+    from calibration.file import default_calibration
+    from forksight.sim.scenarios import random_scenario
+    from services.fusion.projection import intrinsic_vector, project_camera_points
+    from services.fusion.synthetic import true_pixel
+
+    cal = default_calibration()
+    scn = random_scenario(3, n_pallets=1, velocity=(1.0, 0.2), asynchrony_s=0.08,
+                          distractors=False, warehouse=False)
+    p = scn.scene.pallets[0]
+    wtl = scn.world_T_laser(0.0).to_pose2()
+    rel = wtl.inverse().compose(p.pose).as_array()  # pallet in the laser frame at scan time
+    world_pt = np.array([[p.pose.x, p.pose.y, float(scn.world_T_laser(0.0).t[2])]])
+    pc = scn.world_T_camera().inverse().transform_points(world_pt)
+    ref = project_camera_points(intrinsic_vector(cal.intrinsics), pc)[0]
+    comp = compensate(rel, np.eye(3) * 1e-6, cal.vehicle_T_laser_pose,
+                      Motion(1.0, 0.2, np.zeros((3, 3))), 0.08)
+    got = true_pixel(cal, [comp.pose[:2]])[0][0]
+    naive = true_pixel(cal, [rel[:2]])[0][0]
+    assert np.hypot(*(got - ref)) < 0.01
+    assert np.hypot(*(naive - ref)) > 3.0
