@@ -127,20 +127,30 @@ def residual_variance(h: RayHits, sigma_rho: np.ndarray, sigma_phi: np.ndarray,
     return sigma_rho**2 + (h.d_phi * sigma_phi) ** 2 + (h.d_q**2 * qv).sum(axis=1)
 
 
-def footprint_variance(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
-                       rho_c: np.ndarray, half: float) -> np.ndarray:
+def footprint_variance(rho_lo: np.ndarray, rho_c: np.ndarray, rho_hi: np.ndarray
+                       ) -> np.ndarray:
     """Range variance from the beam footprint: the return comes from somewhere in the cone
-    φ ± half (a grazing face, a corner, an edge with its mixed pixels), so the range is
-    taken uniform over the spread of the model ranges across the cone (spread²/12; on a
-    plane this is (∂ρ/∂φ · divergence)²/12). inf where part of the cone misses the model:
-    there the other surface is unknown and the point cannot be weighted honestly."""
-    if half <= 0:
-        return np.zeros(phi.size)
-    _, lo = first_hits(phi - half, pose, model)
-    _, hi = first_hits(phi + half, pose, model)
+    φ ± divergence/2 (a grazing face, a corner, an edge with its mixed pixels), so the range
+    is taken uniform over the spread of the model ranges across the cone (spread²/12; on a
+    plane this is (∂ρ/∂φ · divergence)²/12). ``rho_lo``/``rho_hi`` are the model's first
+    hits at the cone's two sides; inf where part of the cone misses the model: the other
+    surface is unknown there and the point cannot be weighted honestly."""
     with np.errstate(invalid="ignore"):
-        spread = np.maximum.reduce([np.abs(hi - lo), np.abs(hi - rho_c), np.abs(lo - rho_c)])
+        spread = np.maximum.reduce([np.abs(rho_hi - rho_lo), np.abs(rho_hi - rho_c),
+                                    np.abs(rho_lo - rho_c)])
     return np.where(np.isfinite(spread), spread**2 / 12.0, np.inf)
+
+
+def cast_with_footprint(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
+                        half: float, margin: float = 0.0) -> tuple[RayHits, np.ndarray]:
+    """First hits of the beams (with derivatives) and their footprint variance, the cone's
+    centre and both sides cast in one call."""
+    n = phi.size
+    if half <= 0:
+        return ray_cast_model(phi, pose, model, margin), np.zeros(n)
+    edge, rr = first_hits(np.concatenate([phi, phi - half, phi + half]), pose, model, margin)
+    h = edge_hits(phi, pose, model, edge[:n])
+    return h, footprint_variance(rr[n:2 * n], h.rho, rr[2 * n:])
 
 
 @dataclass
@@ -215,14 +225,13 @@ def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np
     sel = np.zeros(0, dtype=int)
     edge_sel = sel
     for it in range(max_iter):
-        h = ray_cast_model(phi, pose, model, margin)
+        h, fpv = cast_with_footprint(phi, pose, model, half_divergence, margin)
         res = rho - h.rho
         ok = np.isfinite(res) & (np.abs(res) <= gate)
         with np.errstate(invalid="ignore"):
             ok &= np.abs(h.d_phi) <= cot_max * np.where(np.isfinite(h.rho), h.rho, 0.0)
             # near a corner the real (worn) block may put the beam on the other face
             ok &= np.minimum(h.lam, 1.0 - h.lam) * np.nan_to_num(h.edge_len) >= corner
-        fpv = footprint_variance(phi, pose, model, h.rho, half_divergence)
         ok &= np.isfinite(fpv)
         if it > 0:
             sd = np.sqrt(residual_variance(h, sigma_rho, sigma_phi, model) + fpv)
