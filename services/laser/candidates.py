@@ -45,10 +45,11 @@ def segment_arrays(segs: list[Segment], increment: float) -> dict[str, np.ndarra
 
 
 def length_compatible(L: np.ndarray, spacing: np.ndarray, width: float, tol: float,
-                      slack: float) -> np.ndarray:
-    """Measured length ≤ true width ≤ measured + 2 beam spacings (the edges fall between
-    beams), true width within the profile tolerance (thesis: 14.5 cm ± 1 cm)."""
-    return (L <= width + tol + slack) & (L + 2.0 * spacing >= width - tol - slack)
+                      slack: float, lost: float = 1.0) -> np.ndarray:
+    """Measured length ≤ true width ≤ measured + 2 (1 + lost) beam spacings: at each end
+    the edge falls between two beams, and ``lost`` more beams may be mixed pixels that the
+    segment fit left out; true width within the profile tolerance (thesis: 14.5 ± 1 cm)."""
+    return (L <= width + tol + slack) & (L + 2.0 * (1.0 + lost) * spacing >= width - tol - slack)
 
 
 def find_triplets(sa: dict[str, np.ndarray], profile: PalletProfile,
@@ -59,9 +60,10 @@ def find_triplets(sa: dict[str, np.ndarray], profile: PalletProfile,
     tol = profile.tolerance
     C, U, L, N, sp = sa["C"], sa["U"], sa["L"], sa["N"], sa["spacing"]
     ok = N >= cfg.min_segment_points
-    outer = ok & length_compatible(L, sp, w[0], tol.block_width, cfg.length_slack) \
-        | ok & length_compatible(L, sp, w[2], tol.block_width, cfg.length_slack)
-    mid = ok & length_compatible(L, sp, w[1], tol.block_width, cfg.length_slack)
+    lost = cfg.edge_beams_lost
+    outer = ok & length_compatible(L, sp, w[0], tol.block_width, cfg.length_slack, lost) \
+        | ok & length_compatible(L, sp, w[2], tol.block_width, cfg.length_slack, lost)
+    mid = ok & length_compatible(L, sp, w[1], tol.block_width, cfg.length_slack, lost)
     oi, mi = np.nonzero(outer)[0], np.nonzero(mid)[0]
     if oi.size < 2 or mi.size < 1:
         return np.zeros((0, 3), dtype=int)

@@ -35,6 +35,7 @@ class LaserConfig:
     min_segment_points: int = 3
     # --- candidate blocks and triplets (14.5 cm ± 1/2 cm, 35 ± 2 cm, 8°)
     length_slack: float = 0.015  # on top of tolerance and beam spacing
+    edge_beams_lost: float = 1.0  # mixed-pixel beams per block end the segment fit may drop
     spacing_slack: float = 0.010
     segment_direction_tol_deg: float = 30.0  # a single 3-8 point segment's angle is noisy
     max_incidence_deg: float = 75.0  # face seen more grazing than this is not trusted

@@ -34,6 +34,8 @@ def censi_covariance(hits: RayHits, variance: np.ndarray, sigma_rho: np.ndarray,
     np.add.at(JqG, blk, -hits.d_q[:, :, None] * G[:, None, :])
     qv = model.q_var.reshape(-1, 4)
     M += np.einsum("bki,bk,bkj->ij", JqG, qv, JqG)
+    if not np.all(np.isfinite(H)) or np.linalg.cond(H) > 1e12:
+        return np.full((3, 3), np.nan)  # a pose direction no coupled point observes
     Hi = np.linalg.inv(H)
     C = Hi @ M @ Hi  # eq. 3.14
     return 0.5 * (C + C.T)

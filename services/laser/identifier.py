@@ -17,7 +17,14 @@ from forksight.profiles import PalletProfile, pallet_profile
 from .candidates import Candidate, find_triplets, frontal_check, refine_face, segment_arrays
 from .config import LaserConfig
 from .covariance import censi_covariance
-from .matching import MatchResult, first_hits, match, ray_cast_model, residual_variance
+from .matching import (
+    MatchResult,
+    cast_with_footprint,
+    first_hits,
+    match,
+    ray_cast_model,
+    residual_variance,
+)
 from .model import PalletModel, pallet_model
 from .preprocess import PreparedScan, bearing_sigma, prepare
 from .segments import segment_scan
@@ -144,6 +151,26 @@ def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
             "rear_through": float((rear & through).sum()), "rows_missing": float(rows_missing)}
 
 
+def rows_in_front(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
+                  profile: PalletProfile, cfg: LaserConfig) -> int:
+    """Face columns of a pallet one row spacing *nearer* that the scan shows: if the
+    blocks of a front row stand there, ``pose`` is a rear row seen through (or past) the
+    real face — the lock-on the thesis's frontal check (Fig. 3.45) is for, needed here
+    when the real face itself formed no candidate."""
+    xs = np.asarray(profile.row_centers_x, dtype=float)
+    if xs.size < 2:
+        return 0
+    dx = float(xs[1] - xs[0])
+    fwd = pose - np.array([dx * np.cos(pose[2]), dx * np.sin(pose[2]), 0.0])
+    pp = _to_pallet(prep.points, fwd)
+    ncol = model.n_columns
+    front = model.blocks[:ncol]
+    x_face = front[:, 0] - front[:, 2] / 2
+    near = (np.abs(pp[:, None, 0] - x_face[None, :]) <= 0.03) & \
+        (np.abs(pp[:, None, 1] - front[None, :, 1]) <= front[None, :, 3] / 2)
+    return int((near.sum(axis=0) >= cfg.min_points_per_face_block).sum())
+
+
 def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfile,
                        model: PalletModel, cfg: LaserConfig) -> Detection:
     """ROI, model matching, Censi covariance and every quality gate for one candidate."""
@@ -163,7 +190,8 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
     # Algorithm 4's coupled percentage, over the ROI points the model has to explain: those
     # on the pallet footprint or in front of the model along their beam (background seen
     # past the pallet's sides or behind it is not the pallet's business)
-    hr = ray_cast_model(prep.phi[roi], pose, model)
+    hr, fpv = cast_with_footprint(prep.phi[roi], pose, model,
+                                  np.deg2rad(cfg.beam_divergence_deg) / 2)
     pr = _to_pallet(prep.points[roi], pose)
     x0, y0, x1, y1 = model.footprint
     on_fp = (pr[:, 0] >= x0 - 0.05) & (pr[:, 0] <= x1 + 0.05) & (pr[:, 1] >= y0 - 0.05) \
@@ -173,6 +201,7 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
     with np.errstate(invalid="ignore", divide="ignore"):
         along = np.minimum(hr.lam, 1.0 - hr.lam) * np.nan_to_num(hr.edge_len)
         grazing = np.abs(hr.d_phi) / hr.rho > 1.0 / np.tan(np.deg2rad(cfg.min_expected_grazing_deg))
+    # mixed pixels: near corners, grazing, or the beam cone leaves the model (silhouettes)
     unsure = np.isfinite(hr.rho) & ((along < cfg.corner_margin) | grazing)  # mixed pixels
     must = (on_fp | in_front) & ~unsure
     must[m.coupled] = True
@@ -193,6 +222,7 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
     per_block = np.bincount(face_blocks, minlength=len(profile.column_centers_y))
     q["min_face_block_points"] = float(per_block[: len(profile.column_centers_y)].min())
     q.update(model_consistency(prep, pose, model, cfg))
+    q["rows_in_front"] = float(rows_in_front(prep, pose, model, profile, cfg))
     sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     q["sigma_x"], q["sigma_y"], q["sigma_theta"] = (float(v) for v in sig)
     shift = float(np.hypot(*(pose[:2] - cand.pose[:2])))
@@ -211,6 +241,8 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
         reasons.append("rear rows see-through")
     if q["in_free_space"] > cfg.max_in_free_space:
         reasons.append("free space occupied")
+    if q["rows_in_front"] >= 2:
+        reasons.append("block row in front")
     if max(sig[0], sig[1]) > cfg.max_sigma_xy or sig[2] > np.deg2rad(cfg.max_sigma_theta_deg):
         reasons.append("covariance")
     if float(np.hypot(pose[0], pose[1])) > cfg.max_distance:

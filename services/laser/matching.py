@@ -127,6 +127,12 @@ def residual_variance(h: RayHits, sigma_rho: np.ndarray, sigma_phi: np.ndarray,
     return sigma_rho**2 + (h.d_phi * sigma_phi) ** 2 + (h.d_q**2 * qv).sum(axis=1)
 
 
+def _take(h: RayHits, idx: np.ndarray) -> RayHits:
+    """The hits of a subset of the beams (same pose, same edges)."""
+    return RayHits(h.rho[idx], h.edge[idx], h.lam[idx], h.d_pose[idx], h.d_phi[idx],
+                   h.d_q[idx], h.edge_len[idx])
+
+
 def footprint_variance(rho_lo: np.ndarray, rho_c: np.ndarray, rho_hi: np.ndarray
                        ) -> np.ndarray:
     """Range variance from the beam footprint: the return comes from somewhere in the cone
@@ -244,8 +250,8 @@ def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np
             return MatchResult(pose, sel, edge_hits(phi[sel], pose, model, edge_sel),
                                np.zeros(0), np.zeros(0), total, False, np.zeros(0))
         fp_sel = fpv[sel]
-        hs = edge_hits(phi[sel], pose, model, edge_sel)
-        sd = np.sqrt(residual_variance(hs, sigma_rho[sel], sigma_phi[sel], model) + fp_sel)
+        sd = np.sqrt(residual_variance(_take(h, sel), sigma_rho[sel], sigma_phi[sel], model)
+                     + fp_sel)
         pose, nfev, success = _lm(rho[sel], phi[sel], sd, edge_sel, pose, model)
         total += nfev
     hs = edge_hits(phi[sel], pose, model, edge_sel)

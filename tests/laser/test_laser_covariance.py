@@ -56,17 +56,15 @@ def test_censi_matches_monte_carlo_with_model_tolerance() -> None:
 
 
 def test_nees_on_simulated_worn_pallets() -> None:
-    """NEES of the reported (pure Censi) covariance against the simulator's ground truth.
-
-    The simulator has effects the closed form does not model (mixed pixels, beam footprint
-    at grazing incidence, nonlinearity of the side-face hits): measured mean NEES is ≈ 4
-    for 3 dof, i.e. the σ are ~15 % optimistic (docs/qualification/laser.md). This test
-    pins that level — it fails if the covariance becomes more than 1.5× optimistic in
-    variance, or pessimistic — and the χ² band is reported, not silently assumed."""
+    """NEES of the reported (pure Censi) covariance against the simulator's ground truth:
+    the mean over a seeded random set of poses must lie inside the χ² 95 % band. The
+    simulator's beam divergence, mixed pixels at edges, bearing noise and block wear are
+    all on; the beam-footprint variance of every point is what makes this hold (without it
+    the mean NEES is ≈ 4.3–5, see docs/qualification/laser_method.md)."""
     rng = np.random.default_rng(11)
     cfg = LaserConfig()
     errs, covs = [], []
-    for i in range(60):
+    for i in range(120):
         d, lat, yaw = rng.uniform(1.5, 4.0), rng.uniform(-0.4, 0.4), rng.uniform(-25, 25)
         sc = pallet_in_front(rng, d, lat, yaw, worn=1.0)
         scans, truth = laser_pose_scans(sc, Pose2(), (1, 3, 5)[i % 3], rng)
@@ -77,9 +75,26 @@ def test_nees_on_simulated_worn_pallets() -> None:
             errs.append(e)
             covs.append(acc[0].covariance)
     E, C = np.array(errs), np.array(covs)
-    assert len(E) >= 50
+    assert len(E) >= 100
     ok, mean, band = nees_consistent(E, C)
-    assert 0.7 * band[0] <= mean <= 1.5 * 3.0, (mean, band)
+    assert ok, (mean, band)
+    # the footprint term is the fix: leaving it out makes the same set optimistic
+    cfg_nofp = cfg.with_(beam_divergence_deg=0.0)
+    rng = np.random.default_rng(11)
+    errs, covs = [], []
+    for i in range(120):
+        d, lat, yaw = rng.uniform(1.5, 4.0), rng.uniform(-0.4, 0.4), rng.uniform(-25, 25)
+        sc = pallet_in_front(rng, d, lat, yaw, worn=1.0)
+        scans, truth = laser_pose_scans(sc, Pose2(), (1, 3, 5)[i % 3], rng)
+        acc = [x for x in identify_prepared(prepare(scans, cfg_nofp), PROFILE, cfg_nofp)
+               if x.accepted]
+        if acc:
+            e = acc[0].pose - truth[0]
+            e[2] = wrap_angle(e[2])
+            errs.append(e)
+            covs.append(acc[0].covariance)
+    _, mean0, band0 = nees_consistent(np.array(errs), np.array(covs))
+    assert mean0 > band0[1] and mean0 > mean, (mean0, mean, band0)
     # leaving the wear tolerance out of cov(z) would claim far too small a covariance (and
     # the residual gate then rejects the pallet: the tolerance is part of the error)
     cfg0 = cfg.with_(tolerance_scale=0.0)

@@ -72,3 +72,24 @@ def test_match_converges_from_a_perturbed_candidate() -> None:
         assert m.success and m.coupled.size > 40
         assert np.hypot(*(m.pose[:2] - POSE[:2])) < 0.015
         assert abs(m.pose[2] - POSE[2]) < np.deg2rad(1.0)
+
+
+def test_footprint_variance_is_slope_times_divergence_on_a_face_and_inf_off_the_model(
+) -> None:
+    from services.laser.matching import cast_with_footprint, first_hits
+
+    half = np.radians(0.1)
+    phi = np.linspace(-0.2, 0.4, 400)
+    h, fpv = cast_with_footprint(phi, POSE, MDL, half)
+    lam = np.nan_to_num(h.lam, nan=-1.0)
+    same = (first_hits(phi - half, POSE, MDL)[0] == h.edge) & \
+        (first_hits(phi + half, POSE, MDL)[0] == h.edge)
+    inner = np.isfinite(h.rho) & (lam > 0.2) & (lam < 0.8) & same  # the cone on one face
+    assert inner.sum() > 20
+    # on a plane the spread over the cone is |∂ρ/∂φ| · divergence (to first order)
+    expect = (h.d_phi[inner] * 2 * half) ** 2 / 12.0
+    assert np.allclose(fpv[inner], expect, rtol=0.05, atol=1e-10)
+    # beams whose cone leaves the model (silhouettes) cannot be weighted: inf
+    miss = ~np.isfinite(h.rho)
+    assert np.all(~np.isfinite(fpv[miss]))
+    assert (~np.isfinite(fpv[np.isfinite(h.rho)])).any()  # some silhouette beams on the model
