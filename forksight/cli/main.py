@@ -47,6 +47,7 @@ PLUGINS = [
     "services.gateway.cli",
     "calibration.cli",
     "forksight.bus.cli",
+    "forksight.bus.compose",
 ]
 
 
