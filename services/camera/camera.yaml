@@ -2,6 +2,10 @@
 # pallet_detector: roi [v0, v1] rows (null = full frame), image_scale 0.5–1.0 (thesis),
 # rejection thresholds (thesis §3.2.3.1); threshold / correction (eq. 5.10) / cov_scale
 # default to the values fitted with the model (see docs/qualification/camera_training.md).
+# low_light_mean / low_light_blur: frames darker than this mean grey level are denoised
+# (Gaussian σ px) before the HOG pyramid; chosen on the control set (camera_training.md).
+# cov_scale overrides the model's eq. 3.3 σ scale: refitted on the control faces inside the
+# thesis envelope 1.5–4 m / ±15° (the model's value was fitted over 1–6 m / ±30°).
 image_width: 1024
 image_height: 768
 camera_name: camera
@@ -52,6 +56,9 @@ distortion_coefficients_std:
   - 0.0
 pallet_detector:
   model: models/pallet_hog.npz
+  low_light_mean: 36.0
+  low_light_blur: 2.0
+  cov_scale: [0.297, 0.29]
   roi: null
   image_scale: 1.0
   max_shift: 0.2

@@ -53,6 +53,12 @@ class DetectorConfig:
     correction: dict[str, float] | None = None  # eq. 5.10 {k_w, k_h}
     cov_scale: tuple[float, float] | None = None  # eq. 3.3 σ → honest σ (fitted)
     cov_floor_px: float | None = None
+    # Low light: HOG is gain-invariant, so a dark frame fails on sensor noise, not on contrast;
+    # frames whose mean grey level is below ``low_light_mean`` are denoised with a Gaussian of
+    # ``low_light_blur`` px before the pyramid (None = off). Training images: low light has
+    # mean 9–31, all others ≥ 41 (docs/qualification/camera_training.md).
+    low_light_mean: float | None = None
+    low_light_blur: float = 2.0
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "pallet_detector") -> DetectorConfig:
@@ -196,6 +202,9 @@ class CameraIdentifier:
         if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim not in (2, 3):
             raise InputError("image: expected an HxW or HxWx3 uint8 array")
         gray = to_gray(image_bgr)
+        if self.config.low_light_mean is not None and self.config.low_light_blur > 0 \
+                and float(gray.mean()) < self.config.low_light_mean:
+            gray = cv2.GaussianBlur(gray, (0, 0), self.config.low_light_blur)
         v_off = 0
         if self.config.roi is not None:
             v0, v1 = self.config.roi
