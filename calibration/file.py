@@ -19,7 +19,7 @@ import numpy as np
 import yaml
 
 from forksight.errors import InputError
-from forksight.formats import CameraIntrinsics, intrinsics_from_dict
+from forksight.formats import CameraIntrinsics, intrinsics_from_dict, read_yaml
 from forksight.geometry import Pose2, Pose3
 
 SCHEMA_VERSION = 1
@@ -151,14 +151,7 @@ def calibration_from_dict(d: Any, where: str = "calibration") -> Calibration:
 
 
 def load_calibration(path: str | Path) -> Calibration:
-    p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read calibration ({exc.strerror})") from exc
-    except yaml.YAMLError as exc:
-        raise InputError(f"{p}: invalid YAML ({exc})") from exc
-    return calibration_from_dict(data, str(p))
+    return calibration_from_dict(read_yaml(path, "calibration"), str(path))
 
 
 def save_calibration(cal: Calibration, path: str | Path) -> None:

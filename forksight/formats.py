@@ -291,15 +291,20 @@ def intrinsics_from_dict(d: Any, where: str = "camera_info") -> CameraIntrinsics
     )
 
 
-def read_intrinsics(path: str | Path) -> CameraIntrinsics:
+def read_yaml(path: str | Path, what: str = "") -> Any:
+    """Parse a YAML file; unreadable or malformed files become one InputError line."""
     p = Path(path)
     try:
-        data = yaml.safe_load(p.read_text())
+        return yaml.safe_load(p.read_text())
     except OSError as exc:
-        raise InputError(f"{p}: cannot read ({exc.strerror})") from exc
+        label = f"cannot read {what}".rstrip()
+        raise InputError(f"{p}: {label} ({exc.strerror})") from exc
     except yaml.YAMLError as exc:
         raise InputError(f"{p}: invalid YAML ({exc})") from exc
-    return intrinsics_from_dict(data, str(p))
+
+
+def read_intrinsics(path: str | Path) -> CameraIntrinsics:
+    return intrinsics_from_dict(read_yaml(path), str(path))
 
 
 def write_intrinsics(cam: CameraIntrinsics, path: str | Path) -> None:
