@@ -35,11 +35,15 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                    help="LaserConfig overrides for a before/after comparison")
     a = ap.parse_args()
     rng = np.random.default_rng(a.seed)
     sim = Simulator(CampaignConfig())
     prof = pallet_profile("epal")
-    cfg = LaserConfig()
+    base = LaserConfig()
+    cfg = base.with_(**{k: type(getattr(base, k))(float(v))
+                        for k, v in (x.split("=") for x in a.set)})
     scans, truths = [], []
     for _ in range(a.n):
         lp = Pose2(-rng.uniform(1.5, 3.5), rng.uniform(-0.6, 0.6),
@@ -62,7 +66,7 @@ def main() -> None:
         "n": a.n, "beams": 761, "identified": found,
         "wall_ms": {"median": float(np.median(w)), "p99": float(np.percentile(w, 99))},
         "cpu_ms": {"median": float(np.median(c)), "p99": float(np.percentile(c, 99))},
-        "load_average": os.getloadavg(),
+        "load_average": os.getloadavg(), "overrides": a.set,
     }
     out["ratio_to_40ms_period"] = {"median_cpu": out["cpu_ms"]["median"] / 40.0,
                                    "p99_cpu": out["cpu_ms"]["p99"] / 40.0,

@@ -3,7 +3,7 @@ on random poses with one simulator effect switched off at a time (docs/qualifica
 laser_method.md, "Controlled experiments").
 
 Run:  .venv/bin/python benchmarks/laser_nees_ablation.py [--n 150] [CASE ...]
-Cases: default no_bearing no_mixed no_divergence no_quant unworn (all when none given).
+Cases: default no_bearing no_mixed all_blend no_divergence no_quant unworn (all when none given).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ CASES: dict[str, tuple[dict, float]] = {
     "default": ({}, 1.0),
     "no_bearing": ({"bearing_sigma_deg": 0.0}, 1.0),
     "no_mixed": ({"mixed_pixel": 0.0}, 1.0),  # every edge beam returns the first echo
+    "all_blend": ({"mixed_pixel": 1.0}, 1.0),  # every edge beam returns the blend (no bias)
     "no_divergence": ({"divergence_deg": 0.0}, 1.0),  # no footprint, no mixed pixels
     "no_quant": ({"range_quantum": 0.0}, 1.0),
     "unworn": ({}, 0.0),

@@ -23,6 +23,7 @@ class LaserConfig:
     # beam footprint, so its range is uncertain by the model's range spread over the cone
     # (grazing faces, corners, edges: mixed pixels); the same in every scan, not averaged
     beam_divergence_deg: float = 0.20
+    footprint_bearing: bool = True  # widen the footprint cone by the bearing noise
     # --- clustering (half the fork opening, 11.4 cm for EPAL, when None)
     cluster_threshold: float | None = None
     max_cluster_extent: float = 0.75  # longer clusters (walls) cannot hold a face block
@@ -48,8 +49,16 @@ class LaserConfig:
     association_gate: float = 0.20
     outlier_sigma: float = 3.5  # Mahalanobis residual above which a point is not coupled
     icp_iterations: int = 8
+    silhouettes: bool = True  # face blocks' silhouette bearings as observations
+    silhouette_range_tol: float = 0.05  # a beam 'on' a block: |Δρ| to it ≤ this
+    # σ of a weak pull of each LM run to its start pose (x, y, θ): stops LM drifting
+    # along a direction the coupled points do not observe; None = off
+    lm_anchor: tuple[float, float, float] | None = (0.05, 0.05, 0.05)
     corner_margin: float = 0.01  # points this close to a model corner are not matched
     min_match_grazing_deg: float = 0.0  # side faces are seen grazing and carry y: keep them
+    # block-tolerance part of the covariance ×: fitted on seeds 101, 102 (never the
+    # campaign's 2026) by benchmarks/laser_cov_fit.py; why in laser_method.md
+    wear_cov_scale: float = 1.19
     tolerance_scale: float = 1.0  # 1 = model end points vary over the profile's full tolerance
     # --- quality and rejection ("no answer is better than a wrong answer")
     min_coupled_points: int = 12
@@ -60,6 +69,8 @@ class LaserConfig:
     max_see_through: float = 0.10  # beams the model says hit a block that pass it
     max_rear_through: int = 0  # beams passing where a rear block row must be (missing rows)
     max_in_free_space: int = 2  # returns inside the pallet's free space (openings)
+    rear_shrink_fraction: float = 0.5  # of the wear tolerance: rear hits robust to wear
+    min_rear_absent_through: int = 2  # such beams passing a rear row (none on it)
     min_expected_grazing_deg: float = 20.0  # flatter hits smear (mixed pixels): not expected
     edge_beam_margin_deg: float = 0.15  # beams this close to a block corner may be blends
     max_sigma_xy: float = 0.015

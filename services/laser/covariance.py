@@ -14,28 +14,50 @@ import numpy as np
 
 from .matching import RayHits
 from .model import PalletModel
+from .silhouette import Silhouettes, corner_bearing
 
 
 def censi_covariance(hits: RayHits, variance: np.ndarray, sigma_rho: np.ndarray,
                      sigma_phi: np.ndarray, model: PalletModel,
-                     footprint_var: np.ndarray | None = None) -> np.ndarray:
-    """3×3 covariance of [x, y, θ] from the coupled points' hits (r = ρ − ρ_model)."""
+                     footprint_var: np.ndarray | None = None, wear_scale: float = 1.0,
+                     parts: bool = False, sil: Silhouettes | None = None,
+                     pose: np.ndarray | None = None
+                     ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """3×3 covariance of [x, y, θ] from the coupled points' hits (r = ρ − ρ_model).
+
+    ``wear_scale`` multiplies the block-tolerance part (see ``LaserConfig.wear_cov_scale``);
+    with ``parts`` the (sensor + footprint, block tolerance) parts are returned instead.
+    ``sil`` (with the final ``pose``) adds the silhouette-bearing residuals r = φ_obs − φ_c:
+    z then also holds the observed bearings, and their corners' block parameters are the
+    same tolerance parameters as the ranges'."""
     Jx = -hits.d_pose  # ∂r/∂x
     w = 1.0 / variance  # W: the weights actually used in the minimisation
-    H = Jx.T @ (w[:, None] * Jx)  # ½ ∂²J/∂x²
-    G = w[:, None] * Jx  # W Jx
+    d_q = hits.d_q
+    blk = model.block[hits.edge]
     s_laser = sigma_rho**2 + (hits.d_phi * sigma_phi) ** 2  # ∂r/∂ρ = 1, ∂r/∂φ = −∂ρ_m/∂φ
     if footprint_var is not None:  # beam footprint: independent per beam, like the noise
         s_laser = s_laser + footprint_var
-    M = G.T @ (s_laser[:, None] * G)
+    if sil is not None and len(sil) and pose is not None:
+        _, dp, dq = corner_bearing(pose, model, sil.block, sil.sign)
+        Jx = np.vstack([Jx, -dp])
+        w = np.concatenate([w, 1.0 / sil.var])
+        d_q = np.vstack([d_q, dq])
+        blk = np.concatenate([blk, sil.block])
+        s_laser = np.concatenate([s_laser, sil.var])
+    H = Jx.T @ (w[:, None] * Jx)  # ½ ∂²J/∂x²
+    G = w[:, None] * Jx  # W Jx
+    M_s = G.T @ (s_laser[:, None] * G)
     # block tolerance terms: Jqᵀ G summed per block (∂r/∂q = −∂ρ_m/∂q)
-    blk = model.block[hits.edge]
     JqG = np.zeros((model.n_blocks, 4, 3))
-    np.add.at(JqG, blk, -hits.d_q[:, :, None] * G[:, None, :])
+    np.add.at(JqG, blk, -d_q[:, :, None] * G[:, None, :])
     qv = model.q_var.reshape(-1, 4)
-    M += np.einsum("bki,bk,bkj->ij", JqG, qv, JqG)
+    M_w = np.einsum("bki,bk,bkj->ij", JqG, qv, JqG)
     if not np.all(np.isfinite(H)) or np.linalg.cond(H) > 1e12:
-        return np.full((3, 3), np.nan)  # a pose direction no coupled point observes
+        nan = np.full((3, 3), np.nan)  # a pose direction no coupled point observes
+        return (nan, nan) if parts else nan
     Hi = np.linalg.inv(H)
-    C = Hi @ M @ Hi  # eq. 3.14
-    return 0.5 * (C + C.T)
+    C_s, C_w = Hi @ M_s @ Hi, Hi @ M_w @ Hi  # eq. 3.14
+    C_s, C_w = 0.5 * (C_s + C_s.T), 0.5 * (C_w + C_w.T)
+    if parts:
+        return C_s, C_w
+    return C_s + wear_scale * C_w

@@ -4,7 +4,7 @@ doubtful pallet ("no answer is better than a wrong answer")."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,15 +19,16 @@ from .config import LaserConfig
 from .covariance import censi_covariance
 from .matching import (
     MatchResult,
+    RayHits,
     cast_with_footprint,
     first_hits,
     match,
-    ray_cast_model,
     residual_variance,
 )
 from .model import PalletModel, pallet_model
 from .preprocess import PreparedScan, bearing_sigma, prepare
 from .segments import segment_scan
+from .silhouette import Silhouettes, observe
 
 
 @dataclass
@@ -40,6 +41,7 @@ class Detection:
     reasons: list[str]
     quality: dict[str, float] = field(default_factory=dict)
     candidate: np.ndarray | None = None
+    cov_parts: tuple[np.ndarray, np.ndarray] | None = None  # (sensor, block tolerance)
 
 
 def _roi(points: np.ndarray, pose: np.ndarray, profile: PalletProfile,
@@ -73,6 +75,42 @@ def profile_tol(model: PalletModel) -> tuple[float, float]:
     return float(sd[0] + sd[2] / 2 + 0.005), float(sd[1] + sd[3] / 2 + 0.005)
 
 
+def footprint_half(cfg: LaserConfig, sigma_phi: np.ndarray) -> np.ndarray | float:
+    """Half-width of the angular spread a return may come from: the beam cone (uniform,
+    variance h²/3) widened by the bearing noise (σφ²) at equal variance,
+    h_eff = √(h² + 3σφ²). At a corner or a silhouette the bearing noise moves the cone
+    across the range step just as the divergence does; on a plane this reproduces the
+    linear bearing term, which the point model then counts a second time (a small,
+    pessimistic overlap, accepted)."""
+    h = np.deg2rad(cfg.beam_divergence_deg) / 2
+    if not cfg.footprint_bearing or h <= 0:
+        return h
+    return np.sqrt(h**2 + 3.0 * np.asarray(sigma_phi) ** 2)
+
+
+def silhouette_fn(prep: PreparedScan, model: PalletModel, cfg: LaserConfig
+                  ) -> Callable[[np.ndarray], Silhouettes]:
+    """Silhouette observations of the face blocks at a pose (see ``silhouette.py``)."""
+    half = float(np.deg2rad(cfg.beam_divergence_deg) / 2)
+    sphi = float(bearing_sigma(cfg, prep.n_scans))
+    tol = cfg.silhouette_range_tol
+
+    last: dict[str, object] = {}
+
+    def fn(pose: np.ndarray) -> Silhouettes:
+        # the steps found depend on the pose only through which beams are searched: re-
+        # search once the pose moved by more than 1 cm / 4 mrad (the window is ±4 beams)
+        p0 = last.get("pose")
+        if p0 is not None and np.all(np.abs(pose - p0) <= np.array([0.01, 0.01, 0.004])):
+            return last["sil"]  # type: ignore[return-value]
+        sil = observe(prep.all_phi, prep.all_rho, pose, model, tol, half, sphi,
+                      prep.increment)
+        last.update(pose=pose.copy(), sil=sil)
+        return sil
+
+    return fn
+
+
 def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
                       cfg: LaserConfig) -> dict[str, float]:
     """Compare the whole scan with what the model predicts at ``pose``: every beam the
@@ -93,7 +131,7 @@ def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
         i0, i1 = 0, phi_all.size
     phi = phi_all[i0:i1]
     rho = prep.all_rho[i0:i1]
-    h = ray_cast_model(phi, pose, model)
+    h, fpv = cast_with_footprint(phi, pose, model, np.deg2rad(cfg.beam_divergence_deg) / 2)
     hit = np.isfinite(h.rho)
     rng_ = np.where(hit, h.rho, 0.0)
     corner = 0.01 + rng_ * prep.increment * 1.5
@@ -144,11 +182,59 @@ def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     # a rear row the model says is visible but which returns nothing where predicted
     rows_missing = sum(int(((row == r) & expected).sum() > 0 and ((row == r) & agree).sum() == 0)
                        for r in range(1, model.n_blocks // ncol))
+    absent, _ = rear_rows_absent(prep, pose, model, cfg, i0, i1, h, fpv)
     return {"expected_beams": float(n_exp), "agreement": agree.sum() / den,
+            "rear_rows_absent": float(absent),
             "see_through": through.sum() / den, "occluded": occl.sum() / den,
             "in_free_space": float(free.sum()), "rear_expected": float(rear.sum()),
             "rear_agree": float((rear & agree).sum()),
             "rear_through": float((rear & through).sum()), "rows_missing": float(rows_missing)}
+
+
+def rear_rows_absent(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
+                     cfg: LaserConfig, i0: int, i1: int, h: RayHits, fpv: np.ndarray
+                     ) -> tuple[int, list[list[int]]]:
+    """Rear block rows the scan shows to be *absent*: beams whose centre ray lands on a
+    rear block in the model shrunk by ``rear_shrink_fraction`` of the wear tolerance and
+    also in the model grown by it (so the hit is not at a wear-sensitive silhouette or
+    occlusion boundary) are checked against the scan; a row is absent when at least
+    ``min_rear_absent_through`` of them pass beyond it and none returns from it. This is
+    what separates two block rows without a front row (a pallet whose last row is
+    missing) from a pallet whose last row is merely hard to see: the real last row shows
+    on the predicted beams (see laser_method.md for the numbers)."""
+    phi = prep.all_phi[i0:i1]
+    rho = prep.all_rho[i0:i1]
+    hit = np.isfinite(h.rho)
+    blk = np.where(hit, model.block[np.maximum(h.edge, 0)], -1)
+    f = cfg.rear_shrink_fraction
+    tx, ty = profile_tol(model)
+    es, _ = first_hits(phi, pose, model, ends=model.shrunk_ends(f * tx, f * ty))
+    eg, _ = first_hits(phi, pose, model, ends=model.shrunk_ends(-f * tx, -f * ty))
+    bs = np.where(es >= 0, model.block[np.maximum(es, 0)], -1)
+    bg = np.where(eg >= 0, model.block[np.maximum(eg, 0)], -1)
+    ncol = model.n_columns
+    robust = hit & (bs == blk) & (bg == blk) & (blk >= ncol)
+    srho = cfg.sigma_rho / np.sqrt(prep.n_scans)
+    sphi = float(bearing_sigma(cfg, prep.n_scans))
+    var = residual_variance(h, np.full(phi.size, srho), np.full(phi.size, sphi), model)
+    var = var + np.where(np.isfinite(fpv), fpv, 0.0)
+    tol = cfg.outlier_sigma * np.sqrt(var) + 0.02
+    fin = np.isfinite(rho)
+    nb = np.zeros(fin.size, dtype=bool)
+    nb[1:-1] = fin[:-2] & fin[2:]
+    robust &= fin | ~nb  # an isolated missing return is a dropout, not a see-through
+    with np.errstate(invalid="ignore"):
+        diff = np.where(fin, rho, np.inf) - np.where(hit, h.rho, np.nan)
+        through = robust & (diff > tol)
+        agree = robust & (np.abs(diff) <= tol)
+    row = blk // ncol
+    stats, absent = [], 0
+    for r in range(1, model.n_blocks // ncol):
+        on = row == r
+        t, a = int((through & on).sum()), int((agree & on).sum())
+        stats.append([int((robust & on).sum()), a, t])
+        absent += int(t >= cfg.min_rear_absent_through and a == 0)
+    return absent, stats
 
 
 def rows_in_front(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
@@ -183,7 +269,10 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
                            prep.sigma_phi[roi], cand.pose, model, cfg.association_gate,
                            cfg.outlier_sigma, cfg.icp_iterations,
                            min_grazing_deg=cfg.min_match_grazing_deg, corner=cfg.corner_margin,
-                           half_divergence=np.deg2rad(cfg.beam_divergence_deg) / 2)
+                           half_divergence=footprint_half(cfg, prep.sigma_phi[roi]),
+                           anchor=(None if cfg.lm_anchor is None else np.asarray(cfg.lm_anchor)),
+                           silhouettes=(silhouette_fn(prep, model, cfg) if cfg.silhouettes
+                                        else None))
     pose = m.pose.copy()
     pose[2] = wrap_angle(pose[2])
     n_c = int(m.coupled.size)
@@ -212,8 +301,10 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
         return Detection(pose, np.full((3, 3), np.nan), False,
                          ["few coupled points" if n_c < cfg.min_coupled_points else "LM failed"],
                          q, cand.pose)
-    cov = censi_covariance(m.hits, m.variance, prep.sigma_rho[roi][m.coupled],
-                           prep.sigma_phi[roi][m.coupled], model, m.footprint_var)
+    c_s, c_w = censi_covariance(m.hits, m.variance, prep.sigma_rho[roi][m.coupled],
+                                prep.sigma_phi[roi][m.coupled], model, m.footprint_var,
+                                parts=True, sil=m.silhouettes, pose=m.pose)
+    cov = c_s + cfg.wear_cov_scale * c_w
     chi2 = float(np.mean(m.residual**2 / m.variance))
     q["residual_rms"] = float(np.sqrt(np.mean(m.residual**2)))
     q["residual_chi2"] = chi2
@@ -221,8 +312,6 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
     face_blocks = model.block[m.hits.edge][face_edges]
     per_block = np.bincount(face_blocks, minlength=len(profile.column_centers_y))
     q["min_face_block_points"] = float(per_block[: len(profile.column_centers_y)].min())
-    q.update(model_consistency(prep, pose, model, cfg))
-    q["rows_in_front"] = float(rows_in_front(prep, pose, model, profile, cfg))
     sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     q["sigma_x"], q["sigma_y"], q["sigma_theta"] = (float(v) for v in sig)
     shift = float(np.hypot(*(pose[:2] - cand.pose[:2])))
@@ -233,16 +322,6 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
         reasons.append("face block unseen")
     if chi2 > cfg.max_residual_chi2:
         reasons.append("residual")
-    if q["agreement"] < cfg.min_expected_agreement:
-        reasons.append("model agreement")
-    if q["see_through"] > cfg.max_see_through:
-        reasons.append("see-through")
-    if q["rear_through"] > cfg.max_rear_through:
-        reasons.append("rear rows see-through")
-    if q["in_free_space"] > cfg.max_in_free_space:
-        reasons.append("free space occupied")
-    if q["rows_in_front"] >= 2:
-        reasons.append("block row in front")
     if max(sig[0], sig[1]) > cfg.max_sigma_xy or sig[2] > np.deg2rad(cfg.max_sigma_theta_deg):
         reasons.append("covariance")
     if float(np.hypot(pose[0], pose[1])) > cfg.max_distance:
@@ -251,7 +330,23 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
         reasons.append("refinement drift")
     if not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(cov).min() <= 0:
         reasons.append("covariance not positive")
-    return Detection(pose, cov, not reasons, reasons, q, cand.pose)
+    if reasons:  # the whole-model checks below cost a scan-wide ray cast: skip them
+        return Detection(pose, cov, False, reasons, q, cand.pose, (c_s, c_w))
+    q.update(model_consistency(prep, pose, model, cfg))
+    q["rows_in_front"] = float(rows_in_front(prep, pose, model, profile, cfg))
+    if q["agreement"] < cfg.min_expected_agreement:
+        reasons.append("model agreement")
+    if q["see_through"] > cfg.max_see_through:
+        reasons.append("see-through")
+    if q["rear_through"] > cfg.max_rear_through:
+        reasons.append("rear rows see-through")
+    if q["rear_rows_absent"] > 0:
+        reasons.append("rear row absent")
+    if q["in_free_space"] > cfg.max_in_free_space:
+        reasons.append("free space occupied")
+    if q["rows_in_front"] >= 2:
+        reasons.append("block row in front")
+    return Detection(pose, cov, not reasons, reasons, q, cand.pose, (c_s, c_w))
 
 
 def candidates(prep: PreparedScan, profile: PalletProfile, cfg: LaserConfig,

@@ -11,12 +11,16 @@ beams × all edges are handled at once.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
 
+from forksight.geometry import wrap_angle
+
 from .model import PalletModel
+from .silhouette import EMPTY, Silhouettes, corner_bearing_pose, corner_points
 
 
 @dataclass
@@ -148,11 +152,12 @@ def footprint_variance(rho_lo: np.ndarray, rho_c: np.ndarray, rho_hi: np.ndarray
 
 
 def cast_with_footprint(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
-                        half: float, margin: float = 0.0) -> tuple[RayHits, np.ndarray]:
+                        half: float | np.ndarray, margin: float = 0.0
+                        ) -> tuple[RayHits, np.ndarray]:
     """First hits of the beams (with derivatives) and their footprint variance, the cone's
-    centre and both sides cast in one call."""
+    centre and both sides cast in one call (``half``: per beam or one for all)."""
     n = phi.size
-    if half <= 0:
+    if np.all(np.asarray(half) <= 0):
         return ray_cast_model(phi, pose, model, margin), np.zeros(n)
     edge, rr = first_hits(np.concatenate([phi, phi - half, phi + half]), pose, model, margin)
     h = edge_hits(phi, pose, model, edge[:n])
@@ -169,6 +174,7 @@ class MatchResult:
     iterations: int
     success: bool
     footprint_var: np.ndarray  # beam-footprint part of ``variance``
+    silhouettes: Silhouettes = field(default_factory=lambda: EMPTY)  # last LM run's
 
 
 def edge_range(phi: np.ndarray, pose: np.ndarray, model: PalletModel, edge: np.ndarray
@@ -192,22 +198,39 @@ def edge_range(phi: np.ndarray, pose: np.ndarray, model: PalletModel, edge: np.n
 
 
 def _lm(rho: np.ndarray, phi: np.ndarray, sd: np.ndarray, edge: np.ndarray,
-        pose: np.ndarray, model: PalletModel) -> tuple[np.ndarray, int, bool]:
+        pose: np.ndarray, model: PalletModel, anchor: np.ndarray | None = None,
+        sil: Silhouettes = EMPTY) -> tuple[np.ndarray, int, bool]:
     """LM on the Mahalanobis residuals (eq. 3.13) for a fixed association; the residual
     σ are those of the current ICP iteration (re-weighted between iterations)."""
     cache: dict[str, object] = {}
+    p_sil = corner_points(model, sil.block, sil.sign)
 
-    def ev(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def ev(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         if cache.get("x") is None or not np.array_equal(cache["x"], x):
             r, J = edge_range(phi, x, model, edge)
-            cache.update(x=x.copy(), r=r, J=J)
-        return cache["r"], cache["J"]  # type: ignore[return-value]
+            pc, Jc = corner_bearing_pose(x, p_sil)
+            cache.update(x=x.copy(), r=r, J=J, pc=pc, Jc=Jc)
+        return cache["r"], cache["J"], cache["pc"], cache["Jc"]  # type: ignore[return-value]
+
+    x0 = pose.copy()
+    w_anchor = np.zeros(3) if anchor is None else 1.0 / np.asarray(anchor)
+    sd_sil = np.sqrt(sil.var)
 
     def fun(x: np.ndarray) -> np.ndarray:
-        return (rho - ev(x)[0]) / sd
+        parts = [(rho - ev(x)[0]) / sd]
+        if len(sil):
+            parts.append(wrap_angle(sil.phi_obs - ev(x)[2]) / sd_sil)
+        if anchor is not None:  # a weak pull to the run's start: no drift along a
+            parts.append((x - x0) * w_anchor)  # direction the points do not observe
+        return np.concatenate(parts)
 
     def jac(x: np.ndarray) -> np.ndarray:
-        return -ev(x)[1] / sd[:, None]
+        parts = [-ev(x)[1] / sd[:, None]]
+        if len(sil):
+            parts.append(-ev(x)[3] / sd_sil[:, None])
+        if anchor is not None:
+            parts.append(np.diag(w_anchor))
+        return np.vstack(parts)
 
     sol = least_squares(fun, pose, jac=jac, method="lm", xtol=1e-6, ftol=1e-6,
                         x_scale=np.array([0.05, 0.05, 0.05]), max_nfev=30)
@@ -217,19 +240,28 @@ def _lm(rho: np.ndarray, phi: np.ndarray, sd: np.ndarray, edge: np.ndarray,
 def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np.ndarray,
           pose0: np.ndarray, model: PalletModel, gate: float, outlier_sigma: float,
           max_iter: int, margin: float = 0.0, min_grazing_deg: float = 0.0,
-          corner: float = 0.0, half_divergence: float = 0.0) -> MatchResult:
+          corner: float = 0.0, half_divergence: float | np.ndarray = 0.0,
+          anchor: np.ndarray | None = None,
+          silhouettes: Callable[[np.ndarray], Silhouettes] | None = None) -> MatchResult:
     """ICP-like loop: associate every beam with the edge it hits, keep the points within
     ``gate`` metres (thesis: 20 cm) and, after the first pass, within ``outlier_sigma``
     Mahalanobis distance; LM; repeat until the coupled set and association settle.
     Hits flatter than ``min_grazing_deg`` are left out: there the range is so nonlinear in
     the pose (and the beam footprint so smeared) that first-order weights would lie.
     With ``half_divergence`` every point also carries its beam-footprint variance
-    (``footprint_variance``); a beam whose cone leaves the model is not coupled."""
+    (``footprint_variance``); a beam whose cone leaves the model is not coupled.
+    ``anchor`` (σ of x, y, θ) pulls each LM run weakly to its start pose so that it
+    cannot drift along a direction the coupled points do not observe (a frontal face:
+    three collinear segments say nothing about a shift along them); at the ICP's fixed
+    point the pull is zero. ``silhouettes`` gives the face blocks' silhouette bearings
+    at a pose (``silhouette.observe``): they observe that shift and join the LM."""
     cot_max = 1.0 / np.tan(np.deg2rad(min_grazing_deg)) if min_grazing_deg > 0 else np.inf
     pose = np.asarray(pose0, dtype=float).copy()
     total, success = 0, True
     sel = np.zeros(0, dtype=int)
     edge_sel = sel
+    sil = EMPTY
+    seen: set[tuple[bytes, bytes]] = set()
     for it in range(max_iter):
         h, fpv = cast_with_footprint(phi, pose, model, half_divergence, margin)
         res = rho - h.rho
@@ -243,18 +275,21 @@ def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np
             sd = np.sqrt(residual_variance(h, sigma_rho, sigma_phi, model) + fpv)
             ok &= np.abs(res) <= outlier_sigma * sd
         new = np.nonzero(ok)[0]
-        if it > 0 and np.array_equal(new, sel) and np.array_equal(h.edge[new], edge_sel):
+        key = (new.tobytes(), h.edge[new].tobytes())
+        if key in seen:  # settled, or cycling between associations already solved
             break
+        seen.add(key)
         sel, edge_sel = new, h.edge[new]
         if sel.size < 4:
             return MatchResult(pose, sel, edge_hits(phi[sel], pose, model, edge_sel),
-                               np.zeros(0), np.zeros(0), total, False, np.zeros(0))
+                               np.zeros(0), np.zeros(0), total, False, np.zeros(0), EMPTY)
         fp_sel = fpv[sel]
         sd = np.sqrt(residual_variance(_take(h, sel), sigma_rho[sel], sigma_phi[sel], model)
                      + fp_sel)
-        pose, nfev, success = _lm(rho[sel], phi[sel], sd, edge_sel, pose, model)
+        sil = EMPTY if silhouettes is None else silhouettes(pose)
+        pose, nfev, success = _lm(rho[sel], phi[sel], sd, edge_sel, pose, model, anchor, sil)
         total += nfev
     hs = edge_hits(phi[sel], pose, model, edge_sel)
     res = rho[sel] - hs.rho
     var = residual_variance(hs, sigma_rho[sel], sigma_phi[sel], model) + fp_sel
-    return MatchResult(pose, sel, hs, res, var, total, success, fp_sel)
+    return MatchResult(pose, sel, hs, res, var, total, success, fp_sel, sil)

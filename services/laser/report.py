@@ -96,6 +96,13 @@ def markdown_tables(res: dict) -> str:
               "| scene kind | requests | identifications |", "|---|---:|---:|"]
     for k, v in neg["by_kind"].items():
         lines.append(f"| {k} | {v['requests']} | {v['identifications']} |")
+    if "second_row" in neg["by_kind"]:
+        lines += ["", "`second_row` = two rear block rows with no front row, 1.5–4 m away: "
+                  "seen within a few degrees of frontal, the only evidence against a pallet "
+                  "is a few beams on its last row's sliver within the wear tolerance of the "
+                  "block edges — laser-indistinguishable from a worn pallet whose last row "
+                  "hides; reported separately (the camera is the thesis's answer), see "
+                  "[laser_method.md](laser_method.md)."]
     rnd = res["random_scenes"]
     lines += ["", "## Random warehouse scenes with pallets", "",
               f"{rnd['requests']} requests, {rnd['pallets']} pallet instances in view (loaded, "

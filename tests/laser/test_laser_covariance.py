@@ -56,11 +56,12 @@ def test_censi_matches_monte_carlo_with_model_tolerance() -> None:
 
 
 def test_nees_on_simulated_worn_pallets() -> None:
-    """NEES of the reported (pure Censi) covariance against the simulator's ground truth:
+    """NEES of the reported covariance (Censi, eq. 3.14, with the beam-footprint term and
+    the block-tolerance part scaled by ``wear_cov_scale``, fitted on seeds 101/102 by
+    benchmarks/laser_cov_fit.py — not on this set) against the simulator's ground truth:
     the mean over a seeded random set of poses must lie inside the χ² 95 % band. The
     simulator's beam divergence, mixed pixels at edges, bearing noise and block wear are
-    all on; the beam-footprint variance of every point is what makes this hold (without it
-    the mean NEES is ≈ 4.3–5, see docs/qualification/laser_method.md)."""
+    all on; without the footprint term the same set is optimistic (laser_method.md)."""
     rng = np.random.default_rng(11)
     cfg = LaserConfig()
     errs, covs = [], []
@@ -105,3 +106,19 @@ def test_nees_on_simulated_worn_pallets() -> None:
     d1 = [x for x in identify_prepared(prep, PROFILE, cfg) if x.accepted]
     assert d0 and d1
     assert np.trace(d0[0].covariance) < 0.5 * np.trace(d1[0].covariance)
+
+
+def test_wear_scale_multiplies_only_the_block_tolerance_part() -> None:
+    mdl = pallet_model(PROFILE)
+    pose = np.array([2.5, 0.3, 0.3])
+    phi, rho, _ = model_scan(pose, np.random.default_rng(5))
+    ok = np.abs(rho - 2.8) < 1.2
+    sr, sp = np.full(ok.sum(), 0.01), np.full(ok.sum(), np.deg2rad(0.05))
+    m = match(rho[ok], phi[ok], sr, sp, pose, mdl, 0.2, 3.5, 8, corner=0.01)
+    args = (m.hits, m.variance, sr[m.coupled], sp[m.coupled], mdl)
+    c_s, c_w = censi_covariance(*args, parts=True)
+    assert is_covariance(c_s) and is_covariance(c_w)
+    assert np.allclose(censi_covariance(*args), c_s + c_w)
+    assert np.allclose(censi_covariance(*args, wear_scale=1.3), c_s + 1.3 * c_w)
+    # the block tolerance dominates θ for a worn pallet: most of σθ² is the wear part
+    assert c_w[2, 2] > c_s[2, 2]

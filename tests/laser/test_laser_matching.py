@@ -93,3 +93,49 @@ def test_footprint_variance_is_slope_times_divergence_on_a_face_and_inf_off_the_
     miss = ~np.isfinite(h.rho)
     assert np.all(~np.isfinite(fpv[miss]))
     assert (~np.isfinite(fpv[np.isfinite(h.rho)])).any()  # some silhouette beams on the model
+
+
+def test_footprint_half_width_adds_bearing_noise_at_equal_variance() -> None:
+    from services.laser.config import LaserConfig
+    from services.laser.identifier import footprint_half
+
+    cfg = LaserConfig()
+    h = np.deg2rad(cfg.beam_divergence_deg) / 2
+    s = np.array([0.0, np.deg2rad(0.05), np.deg2rad(0.05) / np.sqrt(5)])
+    he = footprint_half(cfg, s)
+    # uniform cone variance h²/3 plus bearing variance σ²: same variance as ±he uniform
+    assert np.allclose(he**2 / 3.0, h**2 / 3.0 + s**2)
+    assert footprint_half(cfg.with_(footprint_bearing=False), s) == h
+
+
+def test_footprint_variance_on_a_plane_is_the_linear_bearing_term() -> None:
+    """On a face seen obliquely the spread of the model ranges over ±half is |∂ρ/∂φ|·2·half,
+    so the footprint variance equals (∂ρ/∂φ)² half²/3 (uniform over the cone)."""
+    from services.laser.matching import cast_with_footprint
+
+    phi = np.array([0.0, 0.004])  # the centre block's face
+    pose = np.array([2.5, 0.0, 0.5])
+    half = np.array([0.002, 0.003])
+    h, fpv = cast_with_footprint(phi, pose, MDL, half)
+    assert np.all(np.isfinite(fpv))
+    assert np.allclose(fpv, (h.d_phi * half) ** 2 / 3.0, rtol=0.02)
+
+
+def test_anchor_stops_lm_drifting_along_a_frontal_face() -> None:
+    """Only the three front faces (collinear segments) seen: no range observes a shift
+    along them. Without the anchor LM has wandered up to metres; with it the match stays
+    where the points put it."""
+    pose = np.array([3.0, 0.0, 0.0])
+    drift = {}
+    for name, anchor in (("off", None), ("on", np.array([0.05, 0.05, 0.05]))):
+        dys = []
+        for k in range(10):
+            phi, rho, _ = model_scan(pose, np.random.default_rng(k))
+            ok = np.abs(rho - 3.05) < 0.1  # the fork face of the three blocks only
+            sr, sp = np.full(ok.sum(), 0.01), np.full(ok.sum(), np.deg2rad(0.05))
+            m = match(rho[ok], phi[ok], sr, sp, pose + [0.0, 0.01, 0.0], MDL, 0.2, 3.5, 8,
+                      corner=0.01, anchor=anchor)
+            dys.append(abs(m.pose[1] - pose[1]))
+        drift[name] = max(dys)
+    assert drift["on"] < 0.02
+    assert drift["off"] > 0.2  # the failure the anchor is for (remove it and this fails)
