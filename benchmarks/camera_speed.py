@@ -18,6 +18,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import cv2  # noqa: E402
 
+from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config  # noqa: E402
 from services.camera.evaluate import EvalConfig, _render, time_pipelines  # noqa: E402
 from services.camera.identifier import CameraIdentifier  # noqa: E402
 
@@ -31,7 +32,9 @@ def main() -> None:
     cv2.setNumThreads(1)
     cfg = EvalConfig()
     frames = [_render(a.seed + i, False, cfg.distance, cfg.yaw_deg)[0] for i in range(a.frames)]
-    res = time_pipelines(CameraIdentifier.load(), frames, cfg.roi)
+    _, det = load_camera_config(DEFAULT_CAMERA_YAML)  # the deployed detector settings
+    det.roi = None
+    res = time_pipelines(CameraIdentifier.load(None, det), frames, cfg.roi)
     res["ratio_full_vs_opencv_hog"] = res["ms_full_median"] / res["ms_opencv_hog_full_median"]
     res["load_average_1min"] = os.getloadavg()[0]
     print("| pipeline | median ms | p90 ms |\n|---|---|---|")

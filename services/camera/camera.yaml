@@ -4,8 +4,11 @@
 # default to the values fitted with the model (see docs/qualification/camera_training.md).
 # low_light_mean / low_light_blur: frames darker than this mean grey level are denoised
 # (Gaussian σ px) before the HOG pyramid; chosen on the control set (camera_training.md).
-# cov_scale overrides the model's eq. 3.3 σ scale: refitted on the control faces inside the
-# thesis envelope 1.5–4 m / ±15° (the model's value was fitted over 1–6 m / ±30°).
+# per_octave / fusion_octaves: 15 pyramid levels per octave and the eq. 3.2 product over the
+# levels within ±0.8 octave of a detection — chosen on the control set (camera_training.md):
+# more multiplied level maps give the sharper eq. 3.3 map the 50 % ellipse test needs.
+# threshold, correction and cov_scale come from the model (fitted on control images drawn
+# like the evaluation's, inside the thesis envelope 1.5–4 m / ±15°).
 image_width: 1024
 image_height: 768
 camera_name: camera
@@ -58,7 +61,8 @@ pallet_detector:
   model: models/pallet_hog.npz
   low_light_mean: 36.0
   low_light_blur: 2.0
-  cov_scale: [0.297, 0.29]
+  per_octave: 15
+  fusion_octaves: 0.8
   roi: null
   image_scale: 1.0
   max_shift: 0.2

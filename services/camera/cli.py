@@ -72,6 +72,20 @@ def train_camera(
     control_neg_images: int = typer.Option(60, "--control-neg-images"),
     rounds: int = typer.Option(2, "--rounds", help="Hard-negative mining rounds."),
     cache: Path | None = typer.Option(None, "--cache", help="Cache rendered images here."),
+    C: float = typer.Option(0.01, "--C", help="Linear SVM regularisation."),
+    latent_rounds: int = typer.Option(0, "--latent-rounds",
+                                      help="Rounds with latent positive placement."),
+    neg_max_iou: float = typer.Option(0.5, "--neg-max-iou",
+                                      help="Windows below this IoU with a face are negatives."),
+    loc_du: float = typer.Option(0.12, "--loc-du", help="Localisation negatives: centre off "
+                                 "by this share of the face width (0 = off)."),
+    loc_dv: float = typer.Option(0.2, "--loc-dv", help="… or of its height."),
+    loc_scale: float = typer.Option(10.0, "--loc-scale", help="… or its width by this factor."),
+    pos_levels: int = typer.Option(3, "--pos-levels", help="Pyramid levels per positive."),
+    latent_per_level: bool = typer.Option(False, "--latent-per-level/--latent-best",
+                                          help="Latent re-placement at every positive level."),
+    mirror_pair: bool = typer.Option(False, "--mirror-pair/--single",
+                                     help="Root filter plus its mirrored twin (mixture)."),
 ) -> None:
     """Train the HOG root filter on simulated images and fit its calibration."""
     import time
@@ -87,14 +101,27 @@ def train_camera(
     con = Console(stderr=True)
     cfg = T.TrainConfig(seed=seed, n_pos_images=pos_images, n_neg_images=neg_images,
                         n_control_images=control_images, n_control_neg_images=control_neg_images,
-                        mining_rounds=rounds)
+                        mining_rounds=rounds, C=C, latent_rounds=latent_rounds,
+                        neg_max_iou=neg_max_iou, loc_du=loc_du or None,
+                        loc_dv=loc_dv or None, loc_scale=loc_scale, mirror_pair=mirror_pair,
+                        pos_levels=pos_levels, latent_per_level=latent_per_level)
+    # The detector settings of the camera YAML (low-light denoising, fusion, rejection) are
+    # used in training and calibration too, so the fitted values belong to that pipeline.
+    _, det = load_camera_config(DEFAULT_CAMERA_YAML)
+    keep = ("low_light_mean", "low_light_blur", "fusion_octaves", "level_margin", "max_shift",
+            "max_ellipse", "ellipse_p", "nms_overlap", "per_octave", "min_scale", "image_scale")
+    base = {k: getattr(det, k) for k in keep}
+    cfg.low_light_mean, cfg.low_light_blur = det.low_light_mean, det.low_light_blur
     t0 = time.perf_counter()
     c0 = time.process_time()
     renderer = T.cached(T.sim_renderer(cfg.distance, cfg.yaw_deg),
                         str(cache) if cache is not None else None)
     filt, info = T.train_filter(renderer, cfg, log=con.print)
-    cal = T.calibrate(filt, renderer, cfg, log=con.print)
-    filt.meta = {**cal, "training": {**info, "seconds_total": time.perf_counter() - t0,
+    # Calibration on control images drawn like the evaluation's (thesis envelope).
+    control = T.cached(T.envelope_renderer(),
+                       str(cache / "control_env") if cache is not None else None)
+    cal = T.calibrate(filt, control, cfg, log=con.print, base=base)
+    filt.meta = {**filt.meta, **cal, "training": {**info, "seconds_total": time.perf_counter() - t0,
                                      "cpu_seconds_total": time.process_time() - c0,
                                      "config": {k: (list(v) if isinstance(v, tuple) else v)
                                                 for k, v in cfg.__dict__.items()}}}

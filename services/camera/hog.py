@@ -71,7 +71,7 @@ def felzenszwalb_features(hist: np.ndarray) -> np.ndarray:
     energy = np.einsum("ijk,ijk->ij", unsigned, unsigned)
     # Energy of each 2×2 block whose top-left cell is (i, j).
     blk = energy[:-1, :-1] + energy[1:, :-1] + energy[:-1, 1:] + energy[1:, 1:]
-    inv = 1.0 / np.sqrt(blk + 1e-4)
+    inv = (1.0 / np.sqrt(blk + 1e-4)).astype(np.float32)
     # For interior cell (i, j) the four blocks have top-left (i-1|i, j-1|j).
     norms = [inv[:-1, :-1], inv[:-1, 1:], inv[1:, :-1], inv[1:, 1:]]
     hs = np.ascontiguousarray(hist[1:-1, 1:-1])
@@ -81,15 +81,16 @@ def felzenszwalb_features(hist: np.ndarray) -> np.ndarray:
     uns = np.zeros_like(hu)
     ts = np.empty_like(hs)
     tu = np.empty_like(hu)
+    ones = np.full(N_SIGNED, 0.2357, np.float32)
     for k, nk in enumerate(norms):
-        n3 = nk[:, :, None].astype(np.float32)
+        n3 = nk[:, :, None]
         np.multiply(hs, n3, out=ts)
         np.minimum(ts, np.float32(0.2), out=ts)
         sig += ts
         np.multiply(hu, n3, out=tu)
         np.minimum(tu, np.float32(0.2), out=tu)
         uns += tu
-        out[:, :, 27 + k] = ts.sum(axis=2) * np.float32(0.2357)
+        out[:, :, 27 + k] = (ts.reshape(-1, N_SIGNED) @ ones).reshape(ts.shape[:2])  # BLAS
     out[:, :, :18] = sig * np.float32(0.5)
     out[:, :, 18:27] = uns * np.float32(0.5)
     return out
@@ -181,7 +182,30 @@ def feature_pyramid(
     return levels
 
 
+def denoise_low_light(gray: np.ndarray, mean_below: float | None, sigma: float) -> np.ndarray:
+    """HOG is gain-invariant, so a dark frame fails on sensor noise, not on contrast: a frame
+    whose mean grey level is below ``mean_below`` is smoothed with a Gaussian of ``sigma`` px
+    (the same step in training and detection, so the filter sees what it will be shown)."""
+    if mean_below is None or sigma <= 0 or float(gray.mean()) >= mean_below:
+        return gray
+    return cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sigma)
+
+
 def to_gray(image: np.ndarray) -> np.ndarray:
     if image.ndim == 2:
         return image.astype(np.float32)
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+
+
+# Horizontal mirror of the 31 Felzenszwalb channels: gradient angle θ → π − θ, so signed bin
+# b (angle 20°·b) → (9 − b) mod 18, unsigned bin k → (−k) mod 9; the four texture channels
+# (normalisers up-left, up-right, down-left, down-right) swap left and right.
+MIRROR_CHANNELS = np.array(
+    [(9 - b) % 18 for b in range(18)] + [18 + (-k) % 9 for k in range(9)] + [28, 27, 30, 29],
+    dtype=np.int64)
+
+
+def mirror_features(f: np.ndarray) -> np.ndarray:
+    """Features of the left–right mirrored image (cells reversed, channels permuted); the
+    same map turns a filter into its mirrored twin (the permutation is an involution)."""
+    return np.ascontiguousarray(f[:, ::-1][..., MIRROR_CHANNELS])

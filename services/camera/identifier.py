@@ -16,8 +16,14 @@ import numpy as np
 from forksight.errors import InputError
 from forksight.messages import CameraIdentification
 from services.camera.correction import PeakCorrection
-from services.camera.hog import feature_pyramid, pyramid_scales, to_gray
-from services.camera.model import RootFilter, score_map
+from services.camera.hog import (
+    denoise_low_light,
+    feature_pyramid,
+    mirror_features,
+    pyramid_scales,
+    to_gray,
+)
+from services.camera.model import RootFilter, score_map_max
 from services.camera.scoremap import (
     Detection,
     check_detection,
@@ -39,16 +45,23 @@ class DetectorConfig:
     roi: tuple[int, int] | None = None  # image rows [v0, v1) where floor pallets appear
     image_scale: float = 1.0  # thesis: 0.5–1.0; the top pyramid level
     min_scale: float = 0.15
-    per_octave: int = 10  # Felzenszwalb's default interval
+    # 15 levels per octave (Felzenszwalb: 10) and the eq. 3.2 product over ±0.8 octave: more
+    # multiplied level maps give the sharp eq. 3.3 map the thesis's 50 % ellipse test needs
+    # (chosen on the control set, docs/qualification/camera_training.md).
+    per_octave: int = 15
     threshold: float | None = None
     nms_overlap: float = 0.5
     max_shift: float = 0.2  # thesis: peak within 20 % of the box from its centre
     max_ellipse: float = 0.5  # thesis: ellipse within 50 % of the box
     ellipse_p: float = 0.95
-    fusion_octaves: float = 0.5  # levels within ± this many octaves of the detection
+    fusion_octaves: float = 0.8  # levels within ± this many octaves of the detection
     level_margin: float = 1.0  # a level "identifies" the object when its score in the box
     # reaches threshold − margin (the SVM margin: Felzenszwalb's detections are kept down
     # to score −1 on the margin scale)
+    # Absolute level-inclusion score (None = the model's fitted value, else threshold −
+    # level_margin): decoupled from the detection threshold, so raising the threshold against
+    # clutter does not also thin out the eq. 3.2 product (and broaden every accepted map).
+    level_threshold: float | None = None
     max_detections: int = 10
     correction: dict[str, float] | None = None  # eq. 5.10 {k_w, k_h}
     cov_scale: tuple[float, float] | None = None  # eq. 3.3 σ → honest σ (fitted)
@@ -56,8 +69,9 @@ class DetectorConfig:
     # Low light: HOG is gain-invariant, so a dark frame fails on sensor noise, not on contrast;
     # frames whose mean grey level is below ``low_light_mean`` are denoised with a Gaussian of
     # ``low_light_blur`` px before the pyramid (None = off). Training images: low light has
-    # mean 9–31, all others ≥ 41 (docs/qualification/camera_training.md).
-    low_light_mean: float | None = None
+    # mean 9–31, all others ≥ 41 (docs/qualification/camera_training.md). The model is
+    # trained with the same step, so it is on by default.
+    low_light_mean: float | None = 36.0
     low_light_blur: float = 2.0
 
     @classmethod
@@ -110,6 +124,13 @@ class CameraIdentifier:
         return float(t if t is not None else self.filt.meta.get("threshold", 0.0))
 
     @property
+    def level_threshold(self) -> float:
+        t = self.config.level_threshold
+        if t is None:
+            t = self.filt.meta.get("level_threshold")
+        return float(t if t is not None else self.threshold - self.config.level_margin)
+
+    @property
     def correction(self) -> PeakCorrection:
         c = self.config.correction or self.filt.meta.get("correction") or {}
         return PeakCorrection(float(c.get("k_w", 0.0)), float(c.get("k_h", 0.0)))
@@ -135,8 +156,11 @@ class CameraIdentifier:
         # Zero-feature padding (Felzenszwalb pads the pyramid too): every object centre
         # inside the image gets a score, so a box near the border is not fused with
         # made-up values; zero HOG features = a flat, gradient-free surround.
-        maps = [score_map(np.pad(lv.features, ((py, py), (px, px), (0, 0))),
-                          self.filt.weights, self.filt.bias) for lv in levels]
+        ws = [self.filt.weights]
+        if self.filt.meta.get("mirror_pair"):  # the mirrored twin of the root filter
+            ws.append(mirror_features(self.filt.weights))
+        maps = [score_map_max(np.pad(lv.features, ((py, py), (px, px), (0, 0))), ws,
+                              self.filt.bias) for lv in levels]
         return scales, maps
 
     @property
@@ -179,7 +203,7 @@ class CameraIdentifier:
         top, left, bottom, right = self.filt.object_cells
         occ = (0.5 * (top + bottom), 0.5 * (left + right))
         subs = []
-        thr = self.threshold - self.config.level_margin
+        thr = self.level_threshold
         for s, m in zip(scales, maps, strict=True):
             if m.size == 0 or abs(np.log2(s / det.scale)) > self.config.fusion_octaves + 1e-9:
                 continue
@@ -201,10 +225,8 @@ class CameraIdentifier:
         """Identifications plus the raw eq. 3.3 values (σ before calibration, levels)."""
         if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim not in (2, 3):
             raise InputError("image: expected an HxW or HxWx3 uint8 array")
-        gray = to_gray(image_bgr)
-        if self.config.low_light_mean is not None and self.config.low_light_blur > 0 \
-                and float(gray.mean()) < self.config.low_light_mean:
-            gray = cv2.GaussianBlur(gray, (0, 0), self.config.low_light_blur)
+        gray = denoise_low_light(to_gray(image_bgr), self.config.low_light_mean,
+                                 self.config.low_light_blur)
         v_off = 0
         if self.config.roi is not None:
             v0, v1 = self.config.roi

@@ -67,18 +67,48 @@ def score_map(features: np.ndarray, weights: np.ndarray, bias: float = 0.0) -> n
     oh, ow = h - fh + 1, w - fw + 1
     if oh <= 0 or ow <= 0:
         return np.zeros((max(oh, 0), max(ow, 0)), np.float32)
-    k = fh * fw
-    # One BLAS product gives every tap's partial dot product as a contiguous plane:
-    # g[dy, dx] = (F · w[dy, dx]) over the whole level; the window score is the sum of
-    # the planes shifted by (dy, dx) — fh·fw contiguous slice additions.
     f2 = np.ascontiguousarray(features, dtype=np.float32).reshape(h * w, d)
-    taps = np.ascontiguousarray(weights, dtype=np.float32).reshape(k, d)
-    g = (taps @ f2.T).reshape(fh, fw, h, w)
-    out = np.full((oh, ow), np.float32(bias))
-    for dy in range(fh):
-        for dx in range(fw):
-            out += g[dy, dx, dy:dy + oh, dx:dx + ow]
-    return out
+    taps = np.ascontiguousarray(weights, dtype=np.float32).reshape(fh * fw, d)
+    return _sum_shifted(taps @ f2.T, h, w, fh, fw) + np.float32(bias)
+
+
+def _sum_shifted(g: np.ndarray, h: int, w: int, fh: int, fw: int) -> np.ndarray:
+    """Σ_(dy,dx) plane_(dy,dx)[y+dy, x+dx] for g = (fh·fw, h·w) tap planes, in ONE numpy
+    reduction: in the flat layout, tap t = dy·fw + dx at output pixel p = y·w + x sits at
+    t·hw + p + dy·w + dx = p + dy·(fw·hw + w) + dx·(hw + 1), a fixed-stride 3-D view."""
+    from numpy.lib.stride_tricks import as_strided
+
+    oh, ow = h - fh + 1, w - fw + 1
+    hw = h * w
+    n = (oh - 1) * w + ow  # last valid output pixel + 1 (all reads stay inside g)
+    it = g.itemsize
+    g = np.ascontiguousarray(g)
+    v = as_strided(g, shape=(fh, fw, n), strides=((fw * hw + w) * it, (hw + 1) * it, it),
+                   writeable=False)
+    out = np.empty(oh * w, np.float32)
+    out[:n] = v.sum(axis=(0, 1))
+    return out.reshape(oh, w)[:, :ow]
+
+
+def score_map_max(features: np.ndarray, weights: list[np.ndarray], bias: float = 0.0
+                  ) -> np.ndarray:
+    """Mixture score max_k (W_k ⋆ F) + b of equally sized filters (Felzenszwalb's mixture
+    with a shared bias: a filter and its mirrored twin): one BLAS product for all taps."""
+    if len(weights) == 1:
+        return score_map(features, weights[0], bias)
+    h, w, d = features.shape
+    fh, fw, _ = weights[0].shape
+    oh, ow = h - fh + 1, w - fw + 1
+    if oh <= 0 or ow <= 0:
+        return np.zeros((max(oh, 0), max(ow, 0)), np.float32)
+    k = fh * fw
+    f2 = np.ascontiguousarray(features, dtype=np.float32).reshape(h * w, d)
+    taps = np.concatenate([np.asarray(wk, np.float32).reshape(k, d) for wk in weights])
+    g = taps @ f2.T
+    out = _sum_shifted(g[:k], h, w, fh, fw)
+    for c in range(1, len(weights)):
+        out = np.maximum(out, _sum_shifted(g[c * k:(c + 1) * k], h, w, fh, fw))
+    return out + np.float32(bias)
 
 
 def window_features(features: np.ndarray, y: int, x: int, fh: int, fw: int) -> np.ndarray:

@@ -21,7 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from services.camera.hog import Level, feature_pyramid, pyramid_scales, to_gray
+from services.camera.hog import (
+    MIRROR_CHANNELS,
+    Level,
+    denoise_low_light,
+    feature_pyramid,
+    mirror_features,
+    pyramid_scales,
+    to_gray,
+)
 from services.camera.model import RootFilter, score_map
 
 TRAIN_SEED_BASE = 100_000  # scenario seeds 100000–199999: training
@@ -56,8 +64,9 @@ class TrainConfig:
     n_neg_images: int = 250
     n_control_images: int = 200
     n_control_neg_images: int = 100
-    distance: tuple[float, float] = (1.0, 6.0)
-    yaw_deg: tuple[float, float] = (-30.0, 30.0)
+    # A little wider than the thesis envelope (1.5–4 m, ±15°) so its edge is covered.
+    distance: tuple[float, float] = (1.2, 5.0)
+    yaw_deg: tuple[float, float] = (-22.0, 22.0)
     random_per_image: int = 40
     mining_rounds: int = 2
     mining_per_image: int = 30
@@ -65,6 +74,35 @@ class TrainConfig:
     pos_weight: float = 2.0
     flip: bool = True
     near_per_image: int = 20
+    pos_levels: int = 2  # pyramid levels per positive face (scale jitter → scale tolerance,
+    # which the eq. 3.2 product over neighbouring levels relies on)
+    # Latent positive placement (Felzenszwalb et al. 2010 §4.2): after the first SVM, every
+    # positive is re-picked as the best-scoring window within ±latent_shift cells and the
+    # latent_levels nearest pyramid levels that still overlaps the face box by ≥ latent_iou.
+    latent_rounds: int = 0
+    latent_shift: int = 1
+    latent_levels: int = 4
+    latent_iou: float = 0.7
+    latent_per_level: bool = False  # re-place at each of the pos_levels levels (see below)
+    # Windows overlapping a face by less than this IoU are negatives (misaligned windows on
+    # the pallet). 0.6 makes a 1-cell vertical shift of the 4-cell face a negative, which is
+    # what the thesis's ellipse test (≤ 50 % of the box height) needs from the score map.
+    neg_max_iou: float = 0.5
+    # Localisation negatives (what the thesis's score-map test needs: a map that falls off
+    # within a fraction of the box): a window on a face whose centre is off by ≥ loc_du of
+    # the face width or ≥ loc_dv of its height, or whose width differs by more than the
+    # factor loc_scale, is a negative even when its IoU is high. None = IoU rule only.
+    loc_du: float | None = None
+    loc_dv: float | None = None
+    loc_scale: float = 1.25
+    # Mirrored pair of root filters (Felzenszwalb's mixture with left/right twins sharing
+    # weights): the score is max(W·x, W'·x) with W' the mirrored W; each positive is oriented
+    # by the sign of its yaw, then (latent) by whichever twin scores it higher.
+    mirror_pair: bool = False
+    thr_margin: float = 0.15  # calibration: threshold above the best accepted clutter score
+    thr_quantile: float = 0.10  # … but at most this quantile of the control pallet scores
+    low_light_mean: float | None = None  # the detector's low-light denoising, also in training
+    low_light_blur: float = 2.0
     image_scale: float = 1.0
     min_scale: float = 0.15
     per_octave: int = 10
@@ -99,6 +137,22 @@ def sim_renderer(distance: tuple[float, float] = (1.0, 6.0),
         res = render_image(scn.scene, scn.world_T_camera(), scn.rig.intrinsics,
                            np.random.default_rng([seed, 7]), ImageConditions.from_dict(cond))
         return sample_from_render(res, seed, cond)
+
+    return render
+
+
+def envelope_renderer(distance: tuple[float, float] = (1.5, 4.0),
+                      yaw_deg: tuple[float, float] = (-15.0, 15.0)) -> Renderer:
+    """Control images drawn exactly like the evaluation's (same scenario and condition
+    streams as ``forksight eval camera``, on control seeds): the threshold, the eq. 5.10
+    correction and the σ scale are then fitted on the distribution they are judged on."""
+    from types import SimpleNamespace
+
+    def render(seed: int, no_pallets: bool, rng: np.random.Generator) -> Sample:
+        from services.camera.evaluate import _render
+
+        img, truths, cond = _render(seed, no_pallets, distance, yaw_deg)
+        return sample_from_render(SimpleNamespace(image=img, pallets=truths), seed, cond)
 
     return render
 
@@ -207,37 +261,98 @@ def _excluded(sample: Sample) -> np.ndarray:
 
 
 def positive_windows(levels: list[Level], sample: Sample, fshape: tuple[int, int],
-                     cell: int = 8, n_levels: int = 2) -> list[np.ndarray]:
-    """Feature windows whose object box best matches each visible face box, at the
-    ``n_levels`` best-fitting pyramid levels (a little scale jitter)."""
+                     cell: int = 8, n_levels: int = 2, weights: np.ndarray | None = None,
+                     bias: float = 0.0, shift: int = 1, min_iou: float = 0.7,
+                     faces: np.ndarray | None = None, scored: bool = False,
+                     per_level: bool = False) -> list[Any]:
+    """Positive feature windows of every visible face box.
+
+    Without ``weights``: the window whose object box is centred on the face box, at the
+    ``n_levels`` best-fitting pyramid levels (a little scale jitter). Centring (not aligning
+    the top-left corner) matters: with corner alignment the object centre drifts with the
+    level's size mismatch and the learned template peaks off the face centre.
+    With ``weights`` (latent placement): the single best-scoring window among ±``shift``
+    cells around the centred one at the ``n_levels`` nearest levels whose box keeps
+    IoU ≥ ``min_iou`` with the face box. ``faces`` (bool per box) restricts the boxes;
+    ``scored`` (latent only) returns one (score, window) or None per box instead.
+    ``per_level`` (latent only): the best window at each of the levels (keeps the scale
+    jitter, re-aligns only the position).
+    """
     fh, fw = fshape
     top, left, bottom, right = OBJECT_CELLS
-    out = []
-    for u0, v0, u1, v1 in sample.boxes:
+    ocx, ocy = 0.5 * (left + right), 0.5 * (top + bottom)
+    out: list[Any] = []
+    for k, box in enumerate(sample.boxes):
+        u0, v0, u1, v1 = box
         w, h = u1 - u0, v1 - v0
-        if w <= 1 or h <= 1:
+        if w <= 1 or h <= 1 or (faces is not None and not faces[k]):
+            if scored:
+                out.append(None)
             continue
+        cu, cv = 0.5 * (u0 + u1), 0.5 * (v0 + v1)
         errs = [abs(np.log(lv.scale * w / (cell * (right - left))))
                 + abs(np.log(lv.scale * h / (cell * (bottom - top)))) for lv in levels]
+        best: tuple[float, np.ndarray] | None = None
         for li in np.argsort(errs)[:n_levels]:
             if errs[li] > 0.5:
                 continue
             lv = levels[int(li)]
-            x = int(round(lv.scale * (u0 + 0.5) / cell - 1 - left))
-            y = int(round(lv.scale * (v0 + 0.5) / cell - 1 - top))
+            x0 = int(round(lv.scale * (cu + 0.5) / cell - 1 - ocx))
+            y0 = int(round(lv.scale * (cv + 0.5) / cell - 1 - ocy))
             hh, ww = lv.features.shape[:2]
-            if 0 <= y <= hh - fh and 0 <= x <= ww - fw:
-                out.append(lv.features[y:y + fh, x:x + fw].reshape(-1))
+            if per_level and best is not None and not scored:
+                out.append(best[1])
+                best = None
+            if weights is None:
+                if 0 <= y0 <= hh - fh and 0 <= x0 <= ww - fw:
+                    out.append(lv.features[y0:y0 + fh, x0:x0 + fw].reshape(-1))
+                continue
+            for y in range(y0 - shift, y0 + shift + 1):
+                for x in range(x0 - shift, x0 + shift + 1):
+                    if not (0 <= y <= hh - fh and 0 <= x <= ww - fw):
+                        continue
+                    wb = np.array([[cell * (x + 1 + left) / lv.scale - 0.5,
+                                    cell * (y + 1 + top) / lv.scale - 0.5,
+                                    cell * (x + 1 + right) / lv.scale - 0.5,
+                                    cell * (y + 1 + bottom) / lv.scale - 0.5]])
+                    if _iou(wb, box[None])[0, 0] < min_iou:
+                        continue
+                    f = lv.features[y:y + fh, x:x + fw].reshape(-1)
+                    sc = float(f @ weights + bias)
+                    if best is None or sc > best[0]:
+                        best = (sc, f)
+        if scored:
+            out.append(best)
+        elif best is not None:
+            out.append(best[1])
     return out
 
 
-def _negative_ok(boxes: np.ndarray, sample: Sample) -> np.ndarray:
+def _loc_negative(boxes: np.ndarray, gt: np.ndarray, loc: tuple[float, float, float]
+                  ) -> np.ndarray:
+    """(M, G): window m is badly localised on face g (centre or size off, see TrainConfig)."""
+    du, dv, r = loc
+    wg, hg = gt[:, 2] - gt[:, 0], gt[:, 3] - gt[:, 1]
+    ww = boxes[:, 2] - boxes[:, 0]
+    cb = 0.5 * (boxes[:, None, 0:2] + boxes[:, None, 2:4])  # (M, 1, 2) window centres
+    cg = 0.5 * (gt[None, :, 0:2] + gt[None, :, 2:4])  # (1, G, 2) face box centres
+    cu, cv = np.abs(cb - cg)[..., 0], np.abs(cb - cg)[..., 1]
+    ratio = ww[:, None] / wg[None, :]
+    return (cu >= du * wg[None, :]) | (cv >= dv * hg[None, :]) | (ratio > r) | (ratio < 1.0 / r)
+
+
+def _negative_ok(boxes: np.ndarray, sample: Sample, max_iou: float = 0.5,
+                 loc: tuple[float, float, float] | None = None) -> np.ndarray:
     """Windows that may serve as negatives: IoU < 0.5 with every fully visible face (so
     badly aligned windows on a pallet are negatives — this is what makes the score peak
     sharp) and no real overlap (< 20 % cover) with partly visible pallets."""
     ok = np.ones(len(boxes), bool)
     if sample.boxes.size:
-        ok &= _iou(boxes, sample.boxes).max(axis=1) < 0.5
+        io = _iou(boxes, sample.boxes)
+        neg = io < max_iou
+        if loc is not None:
+            neg |= _loc_negative(boxes, sample.boxes, loc)
+        ok &= neg.all(axis=1)
     ign = np.array(sample.conditions.get("_ignore_boxes", []), dtype=float).reshape(-1, 4)
     if ign.size:
         ok &= _iou_cover(boxes, ign) < 0.2
@@ -258,7 +373,9 @@ def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def negative_windows(levels: list[Level], sample: Sample, fshape: tuple[int, int],
                      rng: np.random.Generator, n: int, weights: np.ndarray | None = None,
                      bias: float = 0.0, min_score: float = -1.0, cell: int = 8,
-                     near: int = 0) -> list[np.ndarray]:
+                     near: int = 0, max_iou: float = 0.5,
+                     weights2: np.ndarray | None = None,
+                     loc: tuple[float, float, float] | None = None) -> list[np.ndarray]:
     """Negative windows: random (weights None) or the highest-scoring ones above
     ``min_score`` under the current filter (hard negatives). ``near`` extra random
     windows are drawn among the misaligned windows on the pallets (IoU 0.1–0.5)."""
@@ -270,7 +387,7 @@ def negative_windows(levels: list[Level], sample: Sample, fshape: tuple[int, int
         if hh < fh or ww < fw:
             continue
         boxes = window_boxes((hh, ww), lv.scale, fshape, cell).reshape(-1, 4)
-        ok = _negative_ok(boxes, sample)
+        ok = _negative_ok(boxes, sample, max_iou, loc)
         if near and sample.boxes.size:
             io = _iou(boxes, sample.boxes).max(axis=1)
             near_c += [(li, int(j)) for j in np.flatnonzero(ok & (io > 0.1))]
@@ -282,6 +399,8 @@ def negative_windows(levels: list[Level], sample: Sample, fshape: tuple[int, int
                     cands.append((0.0, li, int(j) // (ww - fw + 1), int(j) % (ww - fw + 1)))
         else:
             s = score_map(lv.features, weights, bias).reshape(-1)
+            if weights2 is not None:  # mixture score: max over the two twins
+                s = np.maximum(s, score_map(lv.features, weights2, bias).reshape(-1))
             idx = np.flatnonzero(ok & (s > min_score))
             if idx.size:
                 top_idx = idx[np.argsort(-s[idx])[:n]]
@@ -323,25 +442,41 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
     t_render = time.perf_counter() - t0
     log(f"rendered {len(pos_imgs)} pallet + {len(neg_imgs)} clutter images in {t_render:.0f} s")
     rng = np.random.default_rng([cfg.seed, 3])
+    loc = None if cfg.loc_du is None or cfg.loc_dv is None else (cfg.loc_du, cfg.loc_dv,
+                                                                  cfg.loc_scale)
 
     def pyr(s: Sample) -> list[Level]:
         sc = pyramid_scales(s.gray.shape, cfg.min_scale, cfg.image_scale, cfg.per_octave, fshape)
-        return feature_pyramid(s.gray.astype(np.float32), sc, 8, cfg.per_octave)
+        g = denoise_low_light(s.gray.astype(np.float32), cfg.low_light_mean, cfg.low_light_blur)
+        return feature_pyramid(g, sc, 8, cfg.per_octave)
+
+    def mirror_rows(X: np.ndarray) -> np.ndarray:
+        """Flattened windows of the mirrored image (see hog.mirror_features)."""
+        X4 = X.reshape(len(X), fshape[0], fshape[1], -1)
+        return np.ascontiguousarray(X4[:, :, ::-1][..., MIRROR_CHANNELS]).reshape(len(X), -1)
 
     P, N = [], []
     for s in pos_imgs:
         lv = pyr(s)
-        P += positive_windows(lv, s, fshape)
+        sel = (s.yaws >= 0) if cfg.mirror_pair else None
+        P += positive_windows(lv, s, fshape, n_levels=cfg.pos_levels, faces=sel)
         N += negative_windows(lv, s, fshape, rng, cfg.random_per_image // 2,
-                              near=cfg.near_per_image)
-        if cfg.flip:  # pallet faces are left–right symmetric: mirrored images are positives
-            P += positive_windows(pyr(flip_sample(s)), flip_sample(s), fshape)
+                              near=cfg.near_per_image, max_iou=cfg.neg_max_iou, loc=loc)
+        if cfg.flip or cfg.mirror_pair:
+            # pallet faces are left–right symmetric: mirrored images are positives (for a
+            # mirrored pair, the mirror of a negative-yaw face is a positive-yaw face)
+            fs = flip_sample(s)
+            P += positive_windows(pyr(fs), fs, fshape, n_levels=cfg.pos_levels,
+                                  faces=(fs.yaws > 0) if cfg.mirror_pair else None)
     for s in neg_imgs:
-        N += negative_windows(pyr(s), s, fshape, rng, cfg.random_per_image)
+        N += negative_windows(pyr(s), s, fshape, rng, cfg.random_per_image,
+                              max_iou=cfg.neg_max_iou, loc=loc)
     if not P or not N:
         raise RuntimeError(f"no training windows (positives {len(P)}, negatives {len(N)})")
     Xp = np.array(P, np.float32)
     Xn = np.array(N, np.float32)
+    if cfg.mirror_pair:  # the twin must reject the mirrored negatives too
+        Xn = np.vstack([Xn, mirror_rows(Xn)])
     n_random = len(Xn)
     log(f"{len(Xp)} positive windows, {len(Xn)} random negatives")
 
@@ -354,20 +489,52 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
     rounds = []
     for r in range(cfg.mining_rounds):
         W = w.reshape(fshape[0], fshape[1], -1)
+        W2 = mirror_features(W) if cfg.mirror_pair else None
         hard = []
-        for s in neg_imgs + pos_imgs:
-            hard += negative_windows(pyr(s), s, fshape, rng, cfg.mining_per_image, W, b, -1.0)
+        latent = r < cfg.latent_rounds
+        if latent:
+            P = []
+        lat = dict(n_levels=cfg.pos_levels if cfg.latent_per_level else cfg.latent_levels,
+                   weights=w, bias=b, shift=cfg.latent_shift, min_iou=cfg.latent_iou,
+                   per_level=cfg.latent_per_level)
+        for s in pos_imgs:
+            lv = pyr(s)
+            hard += negative_windows(lv, s, fshape, rng, cfg.mining_per_image, W, b, -1.0,
+                                     max_iou=cfg.neg_max_iou, loc=loc, weights2=W2)
+            if latent and cfg.mirror_pair:
+                # latent orientation: per face, the better of the window and its mirror
+                fs = flip_sample(s)
+                a = positive_windows(lv, s, fshape, scored=True, **lat)
+                m = positive_windows(pyr(fs), fs, fshape, scored=True, **lat)
+                for pa, pm in zip(a, m, strict=True):
+                    cand = [c for c in (pa, pm) if c is not None]
+                    if cand:
+                        P.append(max(cand, key=lambda c: c[0])[1])
+            elif latent:
+                P += positive_windows(lv, s, fshape, **lat)
+                if cfg.flip:
+                    fs = flip_sample(s)
+                    P += positive_windows(pyr(fs), fs, fshape, **lat)
+        if latent and P:
+            Xp = np.array(P, np.float32)
+        for s in neg_imgs:
+            hard += negative_windows(pyr(s), s, fshape, rng, cfg.mining_per_image, W, b, -1.0,
+                                     max_iou=cfg.neg_max_iou, loc=loc, weights2=W2)
         if hard:
-            Xn = np.vstack([Xn, np.array(hard, np.float32)])
+            H = np.array(hard, np.float32)
+            if cfg.mirror_pair:
+                H = np.vstack([H, mirror_rows(H)])
+            Xn = np.vstack([Xn, H])
             # Keep the negative cache bounded (Felzenszwalb: shrink by easy examples).
             if len(Xn) > 60_000:
                 sc = Xn @ w + b
                 Xn = Xn[np.argsort(-sc)[:60_000]]
-        rounds.append({"round": r + 1, "hard_negatives": len(hard), "negatives": len(Xn)})
+        rounds.append({"round": r + 1, "hard_negatives": len(hard), "negatives": len(Xn),
+                       "latent_positives": int(len(Xp)) if latent else None})
         log(f"mining round {r + 1}: {len(hard)} hard negatives, cache {len(Xn)}")
         w, b = fit()
     W = w.reshape(fshape[0], fshape[1], -1)
-    filt = RootFilter(W, b, OBJECT_CELLS, 8, {})
+    filt = RootFilter(W, b, OBJECT_CELLS, 8, {"mirror_pair": True} if cfg.mirror_pair else {})
     info = {
         "positive_images": len(pos_imgs), "negative_images": len(neg_imgs),
         "positive_windows": int(len(Xp)), "random_negative_windows": int(n_random),
@@ -413,8 +580,9 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
     detection threshold, the eq. 5.10 correction and the σ scale of the eq. 3.3 covariance,
     and measure precision/recall there (the training report's held-out set).
 
-    Threshold: just above the best accepted detection on the control clutter images, but
-    at most the 2 % quantile of the matched pallet scores (recall wins when they conflict).
+    Threshold: ``thr_margin`` above the best accepted detection on the control clutter
+    images (a margin for the tail of a larger unseen set), but at most the ``thr_quantile``
+    quantile of the matched pallet scores (recall wins when they conflict).
     Correction: least squares of peak → true face centre (eq. 5.10).
     σ scale: per axis a² = mean((e² − floor²)/σ²) of the corrected peak error, so that the
     mean NEES is ≈ 2 on the control set (the eq. 3.3 σ is a score-map spread, not a pixel
@@ -423,10 +591,17 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
     from services.camera.correction import fit_correction
     from services.camera.identifier import CameraIdentifier, DetectorConfig
 
+    probe_thr = -0.6
+    # Levels enter the eq. 3.2 product when they reach the probe threshold − margin, for the
+    # probe and the final pass alike (and in the stored model): the detection threshold
+    # fitted below then only selects detections.
+    level_thr = probe_thr - float((base or {}).get("level_margin", 1.0))
+
     def ident(thr: float) -> CameraIdentifier:
         return CameraIdentifier(filt, DetectorConfig(**{
             "image_scale": cfg.image_scale, "min_scale": cfg.min_scale,
             "per_octave": cfg.per_octave, **(base or {}), "threshold": thr,
+            "level_threshold": level_thr,
             "correction": {"k_w": 0.0, "k_h": 0.0}, "cov_scale": (1.0, 1.0),
             "cov_floor_px": 0.0}))
 
@@ -435,14 +610,14 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
     neg = [renderer(CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + i, True,
                     np.random.default_rng([cfg.seed, 5, i]))
            for i in range(cfg.n_control_neg_images)]
-    probe = ident(-0.6)
+    probe = ident(probe_thr)
     scores = []
     for s in pos:
         scores += [r[0] for r in _match_control(probe.identify_debug(s.gray), s)[0]]
     neg_acc = [d.score for s in neg for d in probe.identify(s.gray) if d.accepted]
     neg_max = max(neg_acc, default=-1.0)
-    q = float(np.quantile(scores, 0.02)) if scores else 0.0
-    thr = float(min(neg_max + 0.02, q))
+    q = float(np.quantile(scores, cfg.thr_quantile)) if scores else 0.0
+    thr = float(min(neg_max + cfg.thr_margin, q))
     final = ident(thr)
     rows, fp = [], 0
     for s in pos:
@@ -472,7 +647,8 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
     err = np.hypot(e[:, 0], e[:, 1])
     tp = tp_real
     info = {
-        "threshold": thr, "correction": corr.to_dict(), "cov_scale": [float(a[0]), float(a[1])],
+        "threshold": thr, "level_threshold": level_thr,
+        "correction": corr.to_dict(), "cov_scale": [float(a[0]), float(a[1])],
         "cov_floor_px": floor,
         "control": {
             "images": len(pos), "clutter_images": len(neg), "faces": n_faces,
@@ -538,9 +714,11 @@ def training_report(meta: dict[str, Any]) -> str:
         f"| median peak error after correction (px) | {c['peak_error_px_median']:.1f} |",
         f"| share with peak ≤ 10 px | {c['peak_within_10px']:.3f} |", "",
         "## Fitted on the control set", "",
-        f"- detection threshold {meta['threshold']:.3f} (2 % score quantile "
-        f"{c['score_q02']:.3f}; best accepted clutter score at the probe threshold "
-        f"{c['clutter_max_accepted_score_probe']:.3f})",
+        f"- detection threshold {meta['threshold']:.3f} = min(best accepted clutter score at "
+        f"the probe threshold + {cfgd.get('thr_margin', 0.02)}, "
+        f"{100 * cfgd.get('thr_quantile', 0.02):.0f} % pallet score quantile "
+        f"{c['score_q02']:.3f}); best accepted clutter score "
+        f"{c['clutter_max_accepted_score_probe']:.3f}",
         f"- eq. 5.10 correction: k_w = {meta['correction']['k_w']:.4f}, "
         f"k_h = {meta['correction']['k_h']:.4f} (thesis: 0.05, 0.12 for its rig/model)",
         f"- covariance: σ = a·σ(eq. 3.3) ⊕ {meta['cov_floor_px']} px, a = "

@@ -40,7 +40,7 @@ def test_dark_frame_is_blurred_bright_frame_is_not(scene_image):
     img, _ = scene_image
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
     assert gray.mean() < 36.0
-    off = CameraIdentifier.load(None, DetectorConfig())
+    off = CameraIdentifier.load(None, DetectorConfig(low_light_mean=None))
     on = CameraIdentifier.load(None, DetectorConfig(low_light_mean=36.0, low_light_blur=2.0))
     pre = cv2.GaussianBlur(gray, (0, 0), 2.0)
     assert _summary(on.identify(gray)) == _summary(off.identify(pre))

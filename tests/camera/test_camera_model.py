@@ -48,7 +48,7 @@ def test_committed_model_finds_the_pallet_in_a_rendered_scene(idf):
 
 def test_peak_covariance_is_honest_on_held_out_images(idf):
     errors, covs = [], []
-    for i in range(12):
+    for i in range(40):
         img, truths, _ = _render(EVAL_SEED_MIN + 90_000 + i, False, (1.5, 4.0), (-15.0, 15.0))
         idents = idf.identify(img)
         for t in truths:
@@ -57,6 +57,25 @@ def test_peak_covariance_is_honest_on_held_out_images(idf):
                 if m is not None:
                     errors.append(np.array(m.peak) - np.array(t.face_center_px))
                     covs.append(np.array(m.covariance))
-    assert len(errors) >= 8
+    assert len(errors) >= 30
     ok, mean, band = nees_consistent(np.array(errors), np.array(covs))
     assert ok, (mean, band)
+
+
+def test_level_inclusion_is_decoupled_from_the_detection_threshold(idf):
+    """Raising the detection threshold (below the pallet's score) must not change the eq. 3.2
+    product of an accepted detection: level inclusion uses its own fitted score."""
+    import dataclasses
+
+    from services.camera.identifier import DetectorConfig
+
+    img, truths, _ = _render(EVAL_SEED_MIN + 90_000, False, (1.5, 4.0), (-15.0, 15.0))
+    base = idf.identify(img)
+    assert base and idf.level_threshold < idf.threshold
+    best = max(base, key=lambda d: d.score)
+    cfg = dataclasses.replace(idf.config, threshold=best.score - 1e-3)
+    assert isinstance(cfg, DetectorConfig)
+    hi = CameraIdentifier(idf.filt, cfg).identify(img)
+    same = [d for d in hi if d.bbox == best.bbox]
+    assert len(same) == 1
+    assert same[0].peak == best.peak and same[0].covariance == best.covariance
