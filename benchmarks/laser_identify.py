@@ -7,7 +7,8 @@ Run:  OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 \\
 Reports wall-clock and process-CPU median / p99 per identification (the machine may be
 shared: CPU time is the better estimate of the cost), and the ratio to the 40 ms period
 of a modern safety scanner (nanoScan3) and the 120 ms of the thesis's S3000. Scans are
-simulated beforehand; only `identify` is timed.
+simulated beforehand; only `identify` is timed. ``--dump`` writes the answers (to compare
+two versions on identical inputs), ``--profile`` a cProfile of the timed loop.
 """
 
 from __future__ import annotations
@@ -35,6 +36,11 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--dump", default=None, metavar="FILE",
+                    help="write every scan's identifications (x, y, θ, covariance) here, "
+                         "to compare two versions on identical inputs")
+    ap.add_argument("--profile", default=None, metavar="FILE.pstats",
+                    help="cProfile the timed loop (timings then include its overhead)")
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="LaserConfig overrides for a before/after comparison")
     a = ap.parse_args()
@@ -54,13 +60,23 @@ def main() -> None:
     assert scans[0][0].ranges.size == 761
     for s in scans[:10]:  # warm-up (imports, caches)
         identify(s, prof, cfg)
-    wall, cpu, found = [], [], 0
+    wall, cpu, found, answers = [], [], 0, []
+    pr = None
+    if a.profile:
+        import cProfile
+
+        pr = cProfile.Profile()
+        pr.enable()
     for s in scans:
         t0, c0 = time.perf_counter(), time.process_time()
         ids = identify(s, prof, cfg)
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         found += bool(ids)
+        answers.append([[d.x, d.y, d.theta, d.covariance] for d in ids])
+    if pr is not None:
+        pr.disable()
+        pr.dump_stats(a.profile)
     w, c = np.array(wall) * 1e3, np.array(cpu) * 1e3
     out = {
         "n": a.n, "beams": 761, "identified": found,
@@ -73,6 +89,9 @@ def main() -> None:
                                    "median_wall": out["wall_ms"]["median"] / 40.0}
     out["ratio_to_120ms_s3000"] = out["cpu_ms"]["median"] / 120.0
     print(json.dumps(out, indent=1))
+    if a.dump:
+        with open(a.dump, "w") as fh:
+            json.dump(answers, fh)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(out, fh, indent=1)

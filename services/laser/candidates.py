@@ -35,8 +35,9 @@ def segment_arrays(segs: list[Segment], increment: float) -> dict[str, np.ndarra
     """Centres, directions, lengths and the beam spacing along each segment's surface."""
     C = np.array([s.centre for s in segs]).reshape(-1, 2)
     U = np.array([s.direction for s in segs]).reshape(-1, 2)
-    L = np.array([s.length for s in segs])
-    N = np.array([s.n for s in segs])
+    d = np.array([s.p1 - s.p0 for s in segs]).reshape(-1, 2)
+    L = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # Segment.length, all at once
+    N = np.array([s.members.size for s in segs])
     r = np.hypot(C[:, 0], C[:, 1])
     beam = C / np.maximum(r, 1e-9)[:, None]
     cos_inc = np.abs(beam[:, 0] * U[:, 1] - beam[:, 1] * U[:, 0])  # |beam · normal|
@@ -61,9 +62,10 @@ def find_triplets(sa: dict[str, np.ndarray], profile: PalletProfile,
     C, U, L, N, sp = sa["C"], sa["U"], sa["L"], sa["N"], sa["spacing"]
     ok = N >= cfg.min_segment_points
     lost = cfg.edge_beams_lost
-    outer = ok & length_compatible(L, sp, w[0], tol.block_width, cfg.length_slack, lost) \
-        | ok & length_compatible(L, sp, w[2], tol.block_width, cfg.length_slack, lost)
-    mid = ok & length_compatible(L, sp, w[1], tol.block_width, cfg.length_slack, lost)
+    fits = {float(v): ok & length_compatible(L, sp, v, tol.block_width, cfg.length_slack,
+                                             lost) for v in set(w.tolist())}  # EPAL: 2 widths
+    outer = fits[float(w[0])] | fits[float(w[2])]
+    mid = fits[float(w[1])]
     oi, mi = np.nonzero(outer)[0], np.nonzero(mid)[0]
     if oi.size < 2 or mi.size < 1:
         return np.zeros((0, 3), dtype=int)

@@ -49,11 +49,20 @@ class LaserConfig:
     association_gate: float = 0.20
     outlier_sigma: float = 3.5  # Mahalanobis residual above which a point is not coupled
     icp_iterations: int = 8
+    # the ICP may stop once at most this many beams changed association since the last LM
+    # run (0 = only when the association repeats exactly). Not used: 1 saves ≈ 20 % CPU
+    # but moves 15 % of the answers by > 1 mm and put the campaign's NEES out of its band
+    # (3.126 vs 3.056, band [2.908, 3.093], seed 2026, --reps 10)
+    icp_settle: int = 0
     silhouettes: bool = True  # face blocks' silhouette bearings as observations
     silhouette_range_tol: float = 0.05  # a beam 'on' a block: |Δρ| to it ≤ this
     # σ of a weak pull of each LM run to its start pose (x, y, θ): stops LM drifting
     # along a direction the coupled points do not observe; None = off
     lm_anchor: tuple[float, float, float] | None = (0.05, 0.05, 0.05)
+    # xtol = ftol of each LM run (least_squares, scaled by x_scale 5 cm / 0.05 rad): the
+    # ICP re-solves after every re-association, so 1e-4 (answers within ~25 µm of 1e-6's,
+    # < 2 % of their σ; benchmarks/laser_identify.py --set lm_tol=1e-6 to compare) suffices
+    lm_tol: float = 1e-4
     corner_margin: float = 0.01  # points this close to a model corner are not matched
     min_match_grazing_deg: float = 0.0  # side faces are seen grazing and carry y: keep them
     # block-tolerance part of the covariance ×: fitted on seeds 101, 102 (never the

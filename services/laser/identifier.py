@@ -23,6 +23,7 @@ from .matching import (
     cast_with_footprint,
     first_hits,
     match,
+    ray_cast_model,
     residual_variance,
 )
 from .model import PalletModel, pallet_model
@@ -71,8 +72,12 @@ def _rect_distance(p: np.ndarray, blocks: np.ndarray) -> np.ndarray:
 def profile_tol(model: PalletModel) -> tuple[float, float]:
     """Per-side shrink (x, y) covering wear: position + half the size tolerance (3σ of the
     uniform model), plus 5 mm for the beam footprint."""
-    sd = np.sqrt(model.q_var[:4] * 3.0)  # back to the ± tolerance
-    return float(sd[0] + sd[2] / 2 + 0.005), float(sd[1] + sd[3] / 2 + 0.005)
+    cached = model.__dict__.get("_profile_tol")
+    if cached is None:  # per model: read by every whole-model check
+        sd = np.sqrt(model.q_var[:4] * 3.0)  # back to the ± tolerance
+        cached = (float(sd[0] + sd[2] / 2 + 0.005), float(sd[1] + sd[3] / 2 + 0.005))
+        object.__setattr__(model, "_profile_tol", cached)
+    return cached
 
 
 def footprint_half(cfg: LaserConfig, sigma_phi: np.ndarray) -> np.ndarray | float:
@@ -131,11 +136,12 @@ def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
         i0, i1 = 0, phi_all.size
     phi = phi_all[i0:i1]
     rho = prep.all_rho[i0:i1]
-    h, fpv = cast_with_footprint(phi, pose, model, np.deg2rad(cfg.beam_divergence_deg) / 2)
+    h, fpv = cast_with_footprint(phi, pose, model, np.deg2rad(cfg.beam_divergence_deg) / 2,
+                                 pose_jac=False)
     hit = np.isfinite(h.rho)
     rng_ = np.where(hit, h.rho, 0.0)
     corner = 0.01 + rng_ * prep.increment * 1.5
-    along = np.minimum(h.lam, 1.0 - h.lam) * np.nan_to_num(h.edge_len)
+    along = np.minimum(h.lam, 1.0 - h.lam) * h.edge_len
     # expected: the beam hits even a model shrunk by the wear tolerance (robust prediction)
     tol = profile_tol(model)
     robust_edge, _ = first_hits(phi, pose, model, ends=model.shrunk_ends(*tol))
@@ -167,7 +173,7 @@ def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
         & (pp[:, 1] < y1 - 0.03)
     free = inside & (_rect_distance(pp, model.blocks) > 0.03)
     if free.any():  # mixed pixels: blends on beams that graze a block corner are not objects
-        a_p, _ = model.endpoints()
+        a_p, _ = model.ends
         corners = a_p @ np.array([[np.cos(pose[2]), np.sin(pose[2])],
                                   [-np.sin(pose[2]), np.cos(pose[2])]]) + pose[:2]
         cb = np.arctan2(corners[:, 1], corners[:, 0])
@@ -182,7 +188,7 @@ def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     # a rear row the model says is visible but which returns nothing where predicted
     rows_missing = sum(int(((row == r) & expected).sum() > 0 and ((row == r) & agree).sum() == 0)
                        for r in range(1, model.n_blocks // ncol))
-    absent, _ = rear_rows_absent(prep, pose, model, cfg, i0, i1, h, fpv)
+    absent, _ = rear_rows_absent(prep, pose, model, cfg, i0, i1, h, fpv, var)
     return {"expected_beams": float(n_exp), "agreement": agree.sum() / den,
             "rear_rows_absent": float(absent),
             "see_through": through.sum() / den, "occluded": occl.sum() / den,
@@ -192,8 +198,8 @@ def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
 
 
 def rear_rows_absent(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
-                     cfg: LaserConfig, i0: int, i1: int, h: RayHits, fpv: np.ndarray
-                     ) -> tuple[int, list[list[int]]]:
+                     cfg: LaserConfig, i0: int, i1: int, h: RayHits, fpv: np.ndarray,
+                     var0: np.ndarray | None = None) -> tuple[int, list[list[int]]]:
     """Rear block rows the scan shows to be *absent*: beams whose centre ray lands on a
     rear block in the model shrunk by ``rear_shrink_fraction`` of the wear tolerance and
     also in the model grown by it (so the hit is not at a wear-sensitive silhouette or
@@ -201,7 +207,8 @@ def rear_rows_absent(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     ``min_rear_absent_through`` of them pass beyond it and none returns from it. This is
     what separates two block rows without a front row (a pallet whose last row is
     missing) from a pallet whose last row is merely hard to see: the real last row shows
-    on the predicted beams (see laser_method.md for the numbers)."""
+    on the predicted beams (see laser_method.md for the numbers). ``var0``: the residual
+    variance of ``h`` if the caller has it (``model_consistency`` does)."""
     phi = prep.all_phi[i0:i1]
     rho = prep.all_rho[i0:i1]
     hit = np.isfinite(h.rho)
@@ -214,10 +221,11 @@ def rear_rows_absent(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     bg = np.where(eg >= 0, model.block[np.maximum(eg, 0)], -1)
     ncol = model.n_columns
     robust = hit & (bs == blk) & (bg == blk) & (blk >= ncol)
-    srho = cfg.sigma_rho / np.sqrt(prep.n_scans)
-    sphi = float(bearing_sigma(cfg, prep.n_scans))
-    var = residual_variance(h, np.full(phi.size, srho), np.full(phi.size, sphi), model)
-    var = var + np.where(np.isfinite(fpv), fpv, 0.0)
+    if var0 is None:
+        srho = cfg.sigma_rho / np.sqrt(prep.n_scans)
+        sphi = float(bearing_sigma(cfg, prep.n_scans))
+        var0 = residual_variance(h, np.full(phi.size, srho), np.full(phi.size, sphi), model)
+    var = var0 + np.where(np.isfinite(fpv), fpv, 0.0)
     tol = cfg.outlier_sigma * np.sqrt(var) + 0.02
     fin = np.isfinite(rho)
     nb = np.zeros(fin.size, dtype=bool)
@@ -257,6 +265,27 @@ def rows_in_front(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     return int((near.sum(axis=0) >= cfg.min_points_per_face_block).sum())
 
 
+def must_explain(prep: PreparedScan, roi: np.ndarray, pose: np.ndarray, model: PalletModel,
+                 cfg: LaserConfig, hr: RayHits | None = None) -> np.ndarray:
+    """Algorithm 4's denominator: the ROI points the model has to explain at ``pose`` —
+    those on the pallet footprint or in front of the model along their beam (background
+    seen past the pallet's sides or behind it is not the pallet's business), less the
+    mixed pixels (near corners, grazing). ``hr``: the centre-ray hits at ``pose``."""
+    if hr is None:
+        hr = ray_cast_model(prep.phi[roi], pose, model, pose_jac=False)
+    pr = _to_pallet(prep.points[roi], pose)
+    x0, y0, x1, y1 = model.footprint
+    on_fp = (pr[:, 0] >= x0 - 0.05) & (pr[:, 0] <= x1 + 0.05) & (pr[:, 1] >= y0 - 0.05) \
+        & (pr[:, 1] <= y1 + 0.05)
+    with np.errstate(invalid="ignore"):
+        in_front = np.isfinite(hr.rho) & (prep.rho[roi] < hr.rho - cfg.association_gate)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        along = np.minimum(hr.lam, 1.0 - hr.lam) * hr.edge_len
+        grazing = np.abs(hr.d_phi) / hr.rho > 1.0 / np.tan(np.deg2rad(cfg.min_expected_grazing_deg))
+    unsure = np.isfinite(hr.rho) & ((along < cfg.corner_margin) | grazing)  # mixed pixels
+    return (on_fp | in_front) & ~unsure
+
+
 def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfile,
                        model: PalletModel, cfg: LaserConfig) -> Detection:
     """ROI, model matching, Censi covariance and every quality gate for one candidate."""
@@ -265,6 +294,12 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
     if roi.size < cfg.min_coupled_points:
         return Detection(cand.pose, np.full((3, 3), np.nan), False, ["few ROI points"],
                          {"roi_points": float(roi.size)}, cand.pose)
+    if float(np.hypot(cand.pose[0], cand.pose[1])) > cfg.max_distance + cfg.max_refine_shift:
+        # no need to match: a pose within max_refine_shift of this candidate lies beyond
+        # max_distance, and one farther is a refinement drift — rejected either way
+        return Detection(cand.pose, np.full((3, 3), np.nan), False,
+                         ["beyond working distance"], {"roi_points": float(roi.size)},
+                         cand.pose)
     m: MatchResult = match(prep.rho[roi], prep.phi[roi], prep.sigma_rho[roi],
                            prep.sigma_phi[roi], cand.pose, model, cfg.association_gate,
                            cfg.outlier_sigma, cfg.icp_iterations,
@@ -272,27 +307,12 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
                            half_divergence=footprint_half(cfg, prep.sigma_phi[roi]),
                            anchor=(None if cfg.lm_anchor is None else np.asarray(cfg.lm_anchor)),
                            silhouettes=(silhouette_fn(prep, model, cfg) if cfg.silhouettes
-                                        else None))
+                                        else None), lm_tol=cfg.lm_tol,
+                           settle=cfg.icp_settle)
     pose = m.pose.copy()
     pose[2] = wrap_angle(pose[2])
     n_c = int(m.coupled.size)
-    # Algorithm 4's coupled percentage, over the ROI points the model has to explain: those
-    # on the pallet footprint or in front of the model along their beam (background seen
-    # past the pallet's sides or behind it is not the pallet's business)
-    hr, fpv = cast_with_footprint(prep.phi[roi], pose, model,
-                                  np.deg2rad(cfg.beam_divergence_deg) / 2)
-    pr = _to_pallet(prep.points[roi], pose)
-    x0, y0, x1, y1 = model.footprint
-    on_fp = (pr[:, 0] >= x0 - 0.05) & (pr[:, 0] <= x1 + 0.05) & (pr[:, 1] >= y0 - 0.05) \
-        & (pr[:, 1] <= y1 + 0.05)
-    with np.errstate(invalid="ignore"):
-        in_front = np.isfinite(hr.rho) & (prep.rho[roi] < hr.rho - cfg.association_gate)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        along = np.minimum(hr.lam, 1.0 - hr.lam) * np.nan_to_num(hr.edge_len)
-        grazing = np.abs(hr.d_phi) / hr.rho > 1.0 / np.tan(np.deg2rad(cfg.min_expected_grazing_deg))
-    # mixed pixels: near corners, grazing, or the beam cone leaves the model (silhouettes)
-    unsure = np.isfinite(hr.rho) & ((along < cfg.corner_margin) | grazing)  # mixed pixels
-    must = (on_fp | in_front) & ~unsure
+    must = must_explain(prep, roi, pose, model, cfg)
     must[m.coupled] = True
     q: dict[str, float] = {"roi_points": float(roi.size), "n_points": float(n_c),
                            "coupled_ratio": n_c / max(int(must.sum()), 1),

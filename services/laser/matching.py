@@ -17,8 +17,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from forksight.geometry import wrap_angle
-
 from .model import PalletModel
 from .silhouette import EMPTY, Silhouettes, corner_bearing_pose, corner_points
 
@@ -41,6 +39,48 @@ def _rot(theta: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
+def _facing(pose: np.ndarray, model: PalletModel,
+            ends: tuple[np.ndarray, np.ndarray] | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Indices and laser-frame end points of the model edges facing the scanner."""
+    R = _rot(pose[2])
+    a_p, b_p = model.ends if ends is None else ends
+    A = a_p @ R.T + pose[:2]
+    B = b_p @ R.T + pose[:2]
+    nl = model.normal @ R.T
+    ev = np.nonzero((nl * (A + B)).sum(axis=1) < 0)[0]  # outward normal faces the origin
+    return ev, A[ev], B[ev]
+
+
+def _dense_hits(phi: np.ndarray, A: np.ndarray, B: np.ndarray, margin: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(k, ρ): index into A/B of the nearest edge each beam crosses (every beam × every
+    edge at once) and its range, inf = none."""
+    d = B - A
+    ln = np.hypot(d[:, 0], d[:, 1])
+    cu, su = np.cos(phi)[:, None], np.sin(phi)[:, None]
+    D = cu * d[None, :, 1]  # (n, E); in place below: this runs for every beam × edge
+    D -= su * d[None, :, 0]
+    N = A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0]
+    lam = A[None, :, 0] * su
+    lam -= A[None, :, 1] * cu
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = N[None, :] / D
+        lam /= D
+    if margin == 0.0:  # scalar bounds: no (1, E) broadcast
+        lo, hi = 0.0, 1.0
+    else:
+        m = margin / ln[None, :]
+        lo, hi = -m, 1.0 + m
+    ok = np.abs(D) > 1e-9
+    ok &= lam >= lo
+    ok &= lam <= hi
+    ok &= rho > 0
+    np.copyto(rho, np.inf, where=~ok)
+    k = np.argmin(rho, axis=1)
+    return k, rho[np.arange(len(phi)), k]
+
+
 def first_hits(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
                margin: float = 0.0, ends: tuple[np.ndarray, np.ndarray] | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -50,62 +90,65 @@ def first_hits(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
     λ = (A × u) / (u × (B − A)) (eq. 3.11–3.12 in vector form); ``margin`` (m) extends
     every edge at both ends.
     """
-    R = _rot(pose[2])
-    a_p, b_p = model.ends if ends is None else ends
-    A = a_p @ R.T + pose[:2]
-    B = b_p @ R.T + pose[:2]
-    nl = model.normal @ R.T
-    ev = np.nonzero((nl * (A + B)).sum(axis=1) < 0)[0]  # outward normal faces the origin
-    A, B = A[ev], B[ev]
-    d = B - A
-    ln = np.hypot(d[:, 0], d[:, 1])
-    cu, su = np.cos(phi)[:, None], np.sin(phi)[:, None]
-    D = cu * d[None, :, 1] - su * d[None, :, 0]  # (n, E)
-    N = A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0]
-    Au = A[None, :, 0] * su - A[None, :, 1] * cu
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rho = N[None, :] / D
-        lam = Au / D
-    m = margin / ln[None, :]
-    rho = np.where((np.abs(D) > 1e-9) & (lam >= -m) & (lam <= 1.0 + m) & (rho > 0), rho, np.inf)
-    k = np.argmin(rho, axis=1)
-    rr = rho[np.arange(len(phi)), k]
-    hit = np.isfinite(rr)
-    return np.where(hit, ev[k], -1), rr
+    ev, A, B = _facing(pose, model, ends)
+    k, rr = _dense_hits(phi, A, B, margin)
+    return np.where(np.isfinite(rr), ev[k], -1), rr
+
+
+def _edge_table(model: PalletModel) -> np.ndarray:
+    """(E, 13) per-edge constants in the pallet frame, cached per model: a, b, d = b − a,
+    a × b, |d|, 1/|d|², corner signs of a and b (one gather per call instead of many)."""
+    cached = model.__dict__.get("_edge_table")
+    if cached is None:
+        a_p, b_p = model.ends
+        d = b_p - a_p
+        ln = np.hypot(d[:, 0], d[:, 1])
+        cached = np.column_stack([a_p, b_p, d, a_p[:, 0] * b_p[:, 1] - a_p[:, 1] * b_p[:, 0],
+                                  ln, 1.0 / ln**2, model.sign_a, model.sign_b])
+        object.__setattr__(model, "_edge_table", cached)
+    return cached
 
 
 def edge_hits(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
-              edge: np.ndarray) -> RayHits:
+              edge: np.ndarray, pose_jac: bool = True) -> RayHits:
     """Range of each beam's intersection with its given edge and its derivatives with
     respect to the pose, the bearing and the edge's block tolerance parameters
-    (eq. 3.12 differentiated; the Jacobians feed eq. 3.5 and eq. 3.14). Written on
-    coordinate columns: this runs inside every LM evaluation."""
+    (eq. 3.12 differentiated; the Jacobians feed eq. 3.5 and eq. 3.14). Worked in the
+    pallet frame, where the edge is constant: with u' = Rᵀu and t' = Rᵀt,
+    ρ = (a × b + t' × d) / (u' × d) (eq. 3.11–3.12), the hit p = ρu' − t' and
+    ∂ρ/∂a = (b − p)⊥/D, ∂ρ/∂b = (p − a)⊥/D with v⊥ = (v_y, −v_x). Without ``pose_jac``
+    the pose derivatives are left out (``d_pose`` has no columns): the association and
+    the weights between LM runs do not need them."""
     hit = edge >= 0
-    e = np.where(hit, edge, 0)
+    T = _edge_table(model)[np.where(hit, edge, 0)]
+    ax, ay, bx, by, dpx, dpy, n0, ln, il2, sax, say, sbx, sby = T.T
     c, s = np.cos(pose[2]), np.sin(pose[2])
-    a_p, b_p = model.ends
-    ax_p, ay_p, bx_p, by_p = a_p[e, 0], a_p[e, 1], b_p[e, 0], b_p[e, 1]
-    rax, ray = c * ax_p - s * ay_p, s * ax_p + c * ay_p  # rotated, relative to t
-    rbx, rby = c * bx_p - s * by_p, s * bx_p + c * by_p
-    ax, ay, bx, by = rax + pose[0], ray + pose[1], rbx + pose[0], rby + pose[1]
-    ux, uy = np.cos(phi), np.sin(phi)
-    dx, dy = bx - ax, by - ay
-    D = ux * dy - uy * dx
+    tx, ty = c * pose[0] + s * pose[1], -s * pose[0] + c * pose[1]  # t' = Rᵀ t
+    cu, su = np.cos(phi), np.sin(phi)
+    ux, uy = c * cu + s * su, c * su - s * cu  # u' = Rᵀ u
+    D = ux * dpy - uy * dpx
     D = np.where(hit & (np.abs(D) > 1e-12), D, 1e-12)
-    rho = (ax * by - ay * bx) / D
-    lam = (ax * uy - ay * ux) / D
-    # ∂N/∂A = (B_y, −B_x), ∂N/∂B = (−A_y, A_x), ∂D/∂A = (u_y, −u_x) = −∂D/∂B
-    gax, gay = (by - rho * uy) / D, (-bx + rho * ux) / D
-    gbx, gby = (-ay + rho * uy) / D, (ax - rho * ux) / D
-    d_phi = rho * (ux * dx + uy * dy) / D  # ∂D/∂φ = −u·d
-    d_th = -gax * ray + gay * rax - gbx * rby + gby * rbx
-    d_pose = np.column_stack([gax + gbx, gay + gby, d_th])
-    # gradients w.r.t. the pallet-frame end points (Rᵀ g), then ∂end/∂[cx, cy, depth, width]
-    pax, pay = c * gax + s * gay, -s * gax + c * gay
-    pbx, pby = c * gbx + s * gby, -s * gbx + c * gby
-    sa, sb = model.sign_a[e], model.sign_b[e]
-    d_q = np.column_stack([pax + pbx, pay + pby, 0.5 * (pax * sa[:, 0] + pbx * sb[:, 0]),
-                           0.5 * (pay * sa[:, 1] + pby * sb[:, 1])])
+    iD = 1.0 / D
+    rho = (n0 + tx * dpy - ty * dpx) * iD
+    px, py = rho * ux - tx, rho * uy - ty  # the hit in the pallet frame
+    qax, qay = px - ax, py - ay
+    lam = (qax * dpx + qay * dpy) * il2
+    ud = ux * dpx + uy * dpy  # u · d
+    d_phi = rho * ud * iD  # ∂D/∂φ = −u·d
+    if pose_jac:
+        d_pose = np.empty((rho.size, 3))
+        dx, dy = c * dpx - s * dpy, s * dpx + c * dpy  # d in the laser frame
+        np.multiply(dy, iD, out=d_pose[:, 0])
+        np.multiply(-dx, iD, out=d_pose[:, 1])
+        d_pose[:, 2] = (tx * dpx + ty * dpy - rho * ud) * iD  # (t·d − ρ u·d) / D
+    else:
+        d_pose = np.empty((rho.size, 0))
+    # ∂ρ/∂[cx, cy, depth, width] of the block: its end points move by [1, 1, s/2, s/2]
+    d_q = np.empty((rho.size, 4))
+    np.multiply(dpy, iD, out=d_q[:, 0])
+    np.multiply(-dpx, iD, out=d_q[:, 1])
+    d_q[:, 2] = 0.5 * ((by - py) * sax + qay * sbx) * iD
+    d_q[:, 3] = -0.5 * ((bx - px) * say + qax * sby) * iD
     z = ~hit
     rho = np.where(hit, rho, np.inf)
     if z.any():
@@ -113,14 +156,14 @@ def edge_hits(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
         d_q[z] = 0.0
         d_phi = np.where(hit, d_phi, 0.0)
     return RayHits(rho, np.where(hit, edge, -1), np.where(hit, lam, np.nan), d_pose, d_phi,
-                   d_q, np.where(hit, np.hypot(dx, dy), np.nan))
+                   d_q, np.where(hit, ln, np.nan))
 
 
 def ray_cast_model(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
-                   margin: float = 0.0) -> RayHits:
+                   margin: float = 0.0, pose_jac: bool = True) -> RayHits:
     """First hit of every beam on the model, with derivatives."""
     edge, _ = first_hits(phi, pose, model, margin)
-    return edge_hits(phi, pose, model, edge)
+    return edge_hits(phi, pose, model, edge, pose_jac)
 
 
 def residual_variance(h: RayHits, sigma_rho: np.ndarray, sigma_phi: np.ndarray,
@@ -152,15 +195,15 @@ def footprint_variance(rho_lo: np.ndarray, rho_c: np.ndarray, rho_hi: np.ndarray
 
 
 def cast_with_footprint(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
-                        half: float | np.ndarray, margin: float = 0.0
+                        half: float | np.ndarray, margin: float = 0.0, pose_jac: bool = True
                         ) -> tuple[RayHits, np.ndarray]:
     """First hits of the beams (with derivatives) and their footprint variance, the cone's
     centre and both sides cast in one call (``half``: per beam or one for all)."""
     n = phi.size
     if np.all(np.asarray(half) <= 0):
-        return ray_cast_model(phi, pose, model, margin), np.zeros(n)
+        return ray_cast_model(phi, pose, model, margin, pose_jac), np.zeros(n)
     edge, rr = first_hits(np.concatenate([phi, phi - half, phi + half]), pose, model, margin)
-    h = edge_hits(phi, pose, model, edge[:n])
+    h = edge_hits(phi, pose, model, edge[:n], pose_jac)
     return h, footprint_variance(rr[n:2 * n], h.rho, rr[2 * n:])
 
 
@@ -177,62 +220,93 @@ class MatchResult:
     silhouettes: Silhouettes = field(default_factory=lambda: EMPTY)  # last LM run's
 
 
+class _EdgeRange:
+    """ρ of each beam's intersection with its (fixed) edge and ∂ρ/∂pose: the lean path
+    evaluated at every LM step (``edge_hits``' pallet-frame algebra). The edge constants
+    and beam directions depend only on the association, so they are gathered once per LM
+    run, not at every evaluation."""
+
+    def __init__(self, phi: np.ndarray, model: PalletModel, edge: np.ndarray) -> None:
+        T = _edge_table(model)[edge]
+        self.dpx, self.dpy, self.n0 = T[:, 4], T[:, 5], T[:, 6]
+        self.cu, self.su = np.cos(phi), np.sin(phi)
+
+    def __call__(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        dpx, dpy = self.dpx, self.dpy
+        dx, dy = c * dpx - s * dpy, s * dpx + c * dpy  # edge direction, laser frame
+        cu, su = self.cu, self.su
+        D = cu * dy - su * dx
+        D = np.where(np.abs(D) > 1e-12, D, 1e-12)
+        iD = 1.0 / D
+        x, y = pose[0], pose[1]
+        rho = (self.n0 + x * dy - y * dx) * iD  # (a × b + t × d) / (u × d), eq. 3.12
+        J = np.empty((rho.size, 3))
+        np.multiply(dy, iD, out=J[:, 0])
+        np.multiply(-dx, iD, out=J[:, 1])
+        J[:, 2] = (x * dx + y * dy - rho * (cu * dx + su * dy)) * iD
+        return rho, J
+
+
 def edge_range(phi: np.ndarray, pose: np.ndarray, model: PalletModel, edge: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
     """ρ of each beam's intersection with its (hit) edge and ∂ρ/∂pose only: the lean path
     used inside LM (same algebra as ``edge_hits``)."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    a_p, b_p = model.ends
-    ax_p, ay_p, bx_p, by_p = a_p[edge, 0], a_p[edge, 1], b_p[edge, 0], b_p[edge, 1]
-    rax, ray = c * ax_p - s * ay_p, s * ax_p + c * ay_p
-    rbx, rby = c * bx_p - s * by_p, s * bx_p + c * by_p
-    ax, ay, bx, by = rax + pose[0], ray + pose[1], rbx + pose[0], rby + pose[1]
-    ux, uy = np.cos(phi), np.sin(phi)
-    D = ux * (by - ay) - uy * (bx - ax)
-    D = np.where(np.abs(D) > 1e-12, D, 1e-12)
-    rho = (ax * by - ay * bx) / D
-    gax, gay = (by - rho * uy) / D, (-bx + rho * ux) / D
-    gbx, gby = (-ay + rho * uy) / D, (ax - rho * ux) / D
-    d_th = -gax * ray + gay * rax - gbx * rby + gby * rbx
-    return rho, np.column_stack([gax + gbx, gay + gby, d_th])
+    return _EdgeRange(phi, model, edge)(pose)
 
 
 def _lm(rho: np.ndarray, phi: np.ndarray, sd: np.ndarray, edge: np.ndarray,
         pose: np.ndarray, model: PalletModel, anchor: np.ndarray | None = None,
-        sil: Silhouettes = EMPTY) -> tuple[np.ndarray, int, bool]:
+        sil: Silhouettes = EMPTY, tol: float = 1e-6) -> tuple[np.ndarray, int, bool]:
     """LM on the Mahalanobis residuals (eq. 3.13) for a fixed association; the residual
-    σ are those of the current ICP iteration (re-weighted between iterations)."""
-    cache: dict[str, object] = {}
+    σ are those of the current ICP iteration (re-weighted between iterations). The
+    analytic Jacobian (eq. 3.12 differentiated) is passed to least_squares; residuals and
+    Jacobian share one evaluation per pose (LM asks for both at the same points).
+    ``tol``: least_squares' xtol and ftol."""
     p_sil = corner_points(model, sil.block, sil.sign)
-
-    def ev(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        if cache.get("x") is None or not np.array_equal(cache["x"], x):
-            r, J = edge_range(phi, x, model, edge)
-            pc, Jc = corner_bearing_pose(x, p_sil)
-            cache.update(x=x.copy(), r=r, J=J, pc=pc, Jc=Jc)
-        return cache["r"], cache["J"], cache["pc"], cache["Jc"]  # type: ignore[return-value]
-
+    er = _EdgeRange(phi, model, edge)
+    n, m = rho.size, len(sil)
+    k = n + m + (0 if anchor is None else 3)
     x0 = pose.copy()
     w_anchor = np.zeros(3) if anchor is None else 1.0 / np.asarray(anchor)
     sd_sil = np.sqrt(sil.var)
+    sd_col, sds_col = sd[:, None], sd_sil[:, None]
+    J_anchor = np.diag(w_anchor)
+    state: list = [None, None, None, None, None]  # x (as a list), ρ, J, φ_c, J_c
+
+    def ev(x: np.ndarray) -> None:
+        key = x.tolist()
+        if state[0] != key:
+            r, J = er(x)
+            pc, Jc = corner_bearing_pose(x, p_sil) if m else (None, None)
+            state[:] = [key, r, J, pc, Jc]
 
     def fun(x: np.ndarray) -> np.ndarray:
-        parts = [(rho - ev(x)[0]) / sd]
-        if len(sil):
-            parts.append(wrap_angle(sil.phi_obs - ev(x)[2]) / sd_sil)
+        ev(x)
+        out = np.empty(k)
+        np.subtract(rho, state[1], out=out[:n])
+        out[:n] /= sd
+        if m:
+            # wrap_angle inlined (same formula): this runs at every LM evaluation
+            out[n:n + m] = (np.pi - np.mod(np.pi - (sil.phi_obs - state[3]), 2.0 * np.pi)) \
+                / sd_sil
         if anchor is not None:  # a weak pull to the run's start: no drift along a
-            parts.append((x - x0) * w_anchor)  # direction the points do not observe
-        return np.concatenate(parts)
+            out[n + m:] = (x - x0) * w_anchor  # direction the points do not observe
+        return out
 
     def jac(x: np.ndarray) -> np.ndarray:
-        parts = [-ev(x)[1] / sd[:, None]]
-        if len(sil):
-            parts.append(-ev(x)[3] / sd_sil[:, None])
+        ev(x)
+        out = np.empty((k, 3))
+        np.negative(state[2], out=out[:n])
+        out[:n] /= sd_col
+        if m:
+            np.negative(state[4], out=out[n:n + m])
+            out[n:n + m] /= sds_col
         if anchor is not None:
-            parts.append(np.diag(w_anchor))
-        return np.vstack(parts)
+            out[n + m:] = J_anchor
+        return out
 
-    sol = least_squares(fun, pose, jac=jac, method="lm", xtol=1e-6, ftol=1e-6,
+    sol = least_squares(fun, pose, jac=jac, method="lm", xtol=tol, ftol=tol,
                         x_scale=np.array([0.05, 0.05, 0.05]), max_nfev=30)
     return sol.x, int(sol.nfev), bool(sol.status > 0)
 
@@ -242,7 +316,8 @@ def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np
           max_iter: int, margin: float = 0.0, min_grazing_deg: float = 0.0,
           corner: float = 0.0, half_divergence: float | np.ndarray = 0.0,
           anchor: np.ndarray | None = None,
-          silhouettes: Callable[[np.ndarray], Silhouettes] | None = None) -> MatchResult:
+          silhouettes: Callable[[np.ndarray], Silhouettes] | None = None,
+          lm_tol: float = 1e-6, settle: int = 0) -> MatchResult:
     """ICP-like loop: associate every beam with the edge it hits, keep the points within
     ``gate`` metres (thesis: 20 cm) and, after the first pass, within ``outlier_sigma``
     Mahalanobis distance; LM; repeat until the coupled set and association settle.
@@ -254,7 +329,11 @@ def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np
     cannot drift along a direction the coupled points do not observe (a frontal face:
     three collinear segments say nothing about a shift along them); at the ICP's fixed
     point the pull is zero. ``silhouettes`` gives the face blocks' silhouette bearings
-    at a pose (``silhouette.observe``): they observe that shift and join the LM."""
+    at a pose (``silhouette.observe``): they observe that shift and join the LM.
+    ``lm_tol`` is each LM run's xtol/ftol: the ICP re-associates and re-solves anyway,
+    so the inner runs need not converge far below the measurement noise. ``settle``: the
+    ICP also stops when at most this many beams changed their association (coupled or
+    not, or edge) since the last LM run (0: only when the association repeats)."""
     cot_max = 1.0 / np.tan(np.deg2rad(min_grazing_deg)) if min_grazing_deg > 0 else np.inf
     pose = np.asarray(pose0, dtype=float).copy()
     total, success = 0, True
@@ -262,32 +341,43 @@ def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np
     edge_sel = sel
     sil = EMPTY
     seen: set[tuple[bytes, bytes]] = set()
+    prev_ok, prev_edge = np.zeros(phi.size, dtype=bool), np.full(phi.size, -1)
     for it in range(max_iter):
-        h, fpv = cast_with_footprint(phi, pose, model, half_divergence, margin)
+        h, fpv = cast_with_footprint(phi, pose, model, half_divergence, margin, pose_jac=False)
         res = rho - h.rho
         ok = np.isfinite(res) & (np.abs(res) <= gate)
         with np.errstate(invalid="ignore"):
-            ok &= np.abs(h.d_phi) <= cot_max * np.where(np.isfinite(h.rho), h.rho, 0.0)
+            if np.isfinite(cot_max):  # (inf: every hit passes, and misses fail above)
+                ok &= np.abs(h.d_phi) <= cot_max * np.where(np.isfinite(h.rho), h.rho, 0.0)
             # near a corner the real (worn) block may put the beam on the other face
-            ok &= np.minimum(h.lam, 1.0 - h.lam) * np.nan_to_num(h.edge_len) >= corner
+            ok &= np.minimum(h.lam, 1.0 - h.lam) * h.edge_len >= corner
         ok &= np.isfinite(fpv)
         if it > 0:
-            sd = np.sqrt(residual_variance(h, sigma_rho, sigma_phi, model) + fpv)
-            ok &= np.abs(res) <= outlier_sigma * sd
+            sd_all = np.sqrt(residual_variance(h, sigma_rho, sigma_phi, model) + fpv)
+            ok &= np.abs(res) <= outlier_sigma * sd_all
         new = np.nonzero(ok)[0]
         key = (new.tobytes(), h.edge[new].tobytes())
         if key in seen:  # settled, or cycling between associations already solved
             break
+        if it > 0 and settle > 0:  # settled up to a few beams: one more LM run would move
+            changed = np.count_nonzero((ok != prev_ok) | (ok & (h.edge != prev_edge)))
+            if changed <= settle:  # the pose by a fraction of its σ only
+                break
+        prev_ok, prev_edge = ok, h.edge
         seen.add(key)
         sel, edge_sel = new, h.edge[new]
         if sel.size < 4:
             return MatchResult(pose, sel, edge_hits(phi[sel], pose, model, edge_sel),
                                np.zeros(0), np.zeros(0), total, False, np.zeros(0), EMPTY)
         fp_sel = fpv[sel]
-        sd = np.sqrt(residual_variance(_take(h, sel), sigma_rho[sel], sigma_phi[sel], model)
-                     + fp_sel)
+        if it > 0:  # the same σ as the outlier test's (elementwise), not recomputed
+            sd = sd_all[sel]
+        else:
+            sd = np.sqrt(residual_variance(_take(h, sel), sigma_rho[sel], sigma_phi[sel],
+                                           model) + fp_sel)
         sil = EMPTY if silhouettes is None else silhouettes(pose)
-        pose, nfev, success = _lm(rho[sel], phi[sel], sd, edge_sel, pose, model, anchor, sil)
+        pose, nfev, success = _lm(rho[sel], phi[sel], sd, edge_sel, pose, model, anchor, sil,
+                                   lm_tol)
         total += nfev
     hs = edge_hits(phi[sel], pose, model, edge_sel)
     res = rho[sel] - hs.rho

@@ -52,6 +52,16 @@ class PalletModel:
         return cached
 
     @property
+    def front_edges(self) -> np.ndarray:
+        """(n_columns, 4) edge indices of each front-row block, in edge order (cached:
+        the silhouette search reads them at every ICP iteration)."""
+        cached = self.__dict__.get("_front_edges")
+        if cached is None:
+            cached = np.stack([np.nonzero(self.block == b)[0] for b in range(self.n_columns)])
+            object.__setattr__(self, "_front_edges", cached)
+        return cached
+
+    @property
     def n_blocks(self) -> int:
         return int(self.blocks.shape[0])
 

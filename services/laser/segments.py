@@ -124,6 +124,26 @@ def _segment(pts: np.ndarray, idx: np.ndarray, c: np.ndarray, u: np.ndarray,
     return Segment(idx[inl], 0.5 * (p0 + p1), u, p0, p1, scale)
 
 
+def _segments_of(P: np.ndarray, gidx: np.ndarray, pid: np.ndarray, off: np.ndarray,
+                 n: np.ndarray, c: np.ndarray, u: np.ndarray, inl: np.ndarray,
+                 scale: np.ndarray, fin: np.ndarray) -> list[Segment]:
+    """``_segment`` of the pieces ``fin`` at once: direction along the scan, inlier extent
+    on the line (segmented min/max), one small object per piece at the end."""
+    if fin.size == 0:
+        return []
+    last = off + n - 1
+    uf = u.copy()
+    flip = (uf * (P[last] - P[off])).sum(axis=1) < 0
+    uf[flip] = -uf[flip]
+    t = ((P - c[pid]) * uf[pid]).sum(axis=1)
+    tmin = np.minimum.reduceat(np.where(inl, t, np.inf), off)
+    tmax = np.maximum.reduceat(np.where(inl, t, -np.inf), off)
+    p0, p1 = c + tmin[:, None] * uf, c + tmax[:, None] * uf
+    mid = 0.5 * (p0 + p1)
+    return [Segment(gidx[off[q]:last[q] + 1][inl[off[q]:last[q] + 1]], mid[q], uf[q], p0[q],
+                    p1[q], float(scale[q])) for q in fin]
+
+
 def _trim_ends(inl: np.ndarray, max_run: int = 2) -> tuple[int, int]:
     """[a, b) without short outlier runs at the cluster ends: mixed pixels sit at edges."""
     a, b = 0, inl.size
@@ -182,20 +202,29 @@ def batched_lmeds(P: np.ndarray, pid: np.ndarray, off: np.ndarray, n: np.ndarray
     u2 = rng.random((K, n_pairs))
     i = np.minimum((u1 * n[:, None]).astype(int), n[:, None] - 1)
     j = (i + 1 + np.minimum((u2 * (n[:, None] - 1)).astype(int), n[:, None] - 2)) % n[:, None]
-    a, b = P[off[:, None] + i], P[off[:, None] + j]  # (K, pairs, 2)
-    d = b - a
-    ln = np.hypot(d[..., 0], d[..., 1])
-    nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1) / np.maximum(ln, 1e-12)[..., None]
-    res = (P[:, None, 0] - a[pid, :, 0]) * nrm[pid, :, 0] \
-        + (P[:, None, 1] - a[pid, :, 1]) * nrm[pid, :, 1]  # (M, pairs)
-    r2 = np.where(ln[pid] > 1e-9, res**2, 1.0)
-    srt = np.sort(np.minimum(r2, 1.0) + 2.0 * pid[:, None], axis=0) - 2.0 * pid[:, None]
-    med = 0.5 * (srt[off + (n - 1) // 2] + srt[off + n // 2])  # (K, pairs)
+    Px, Py = P[:, 0], P[:, 1]
+    ia, ib = off[:, None] + i, off[:, None] + j
+    ax, ay = Px[ia], Py[ia]  # (K, pairs) contiguous planes: row gathers below are cheap
+    dx, dy = Px[ib] - ax, Py[ib] - ay
+    ln = np.hypot(dx, dy)
+    lc = np.maximum(ln, 1e-12)
+    nx, ny = -dy / lc, dx / lc
+    # residuals of every point to every pair line of its piece, pairs-major (pairs, M)
+    # so that the segmented sort runs along contiguous rows
+    res = ((Px[:, None] - ax[pid]) * nx[pid] + (Py[:, None] - ay[pid]) * ny[pid]).T
+    r2 = res * res  # in place from here: (pairs, M) is the largest array of the search
+    np.minimum(r2, 1.0, out=r2)
+    np.copyto(r2, 1.0, where=(ln <= 1e-9)[pid].T)
+    r2 += 2.0 * pid
+    r2.sort(axis=1)
+    a_med, b_med = off + (n - 1) // 2, off + n // 2
+    p2 = 2.0 * pid[a_med]  # the piece offset, subtracted again only where it is read
+    med = 0.5 * ((r2[:, a_med] - p2) + (r2[:, b_med] - p2)).T  # (K, pairs)
     best = np.argmin(med, axis=1)
     mb = med[np.arange(K), best]
     scale = 1.4826 * (1.0 + 5.0 / np.maximum(n - 2, 1)) * np.sqrt(np.maximum(mb, 0.0))
     scale = np.maximum(scale, floor)
-    rb = res[np.arange(len(pid)), best[pid]]
+    rb = res[best[pid], np.arange(len(pid))]
     inl = np.abs(rb) <= k * scale[pid]
     few = np.bincount(pid, weights=inl, minlength=K) < 2
     inl |= few[pid]
@@ -266,10 +295,8 @@ def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
             kbest = pos[first]
             split = np.isfinite(two) & (one > cfg.split_gain * two) & \
                 (one > n * (2.0 * floor) ** 2) & (n >= 2 * m - 1)
-        for q in np.nonzero(~split & (n >= 2))[0]:
-            sl = slice(off[q], off[q] + n[q])
-            Pi, ii = P[sl], gidx[sl]
-            out.append(_segment(Pi, ii, c[q], u[q], inl[sl], float(scale[q])))
+        out.extend(_segments_of(P, gidx, pid, off, n, c, u, inl, scale,
+                                np.nonzero(~split & (n >= 2))[0]))
         s, e, kb = starts[split], stops[split], kbest[split]
         starts = np.concatenate([s, s + kb])
         stops = np.concatenate([s + kb + 1, e])

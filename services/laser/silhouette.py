@@ -58,6 +58,19 @@ def corner_bearing(pose: np.ndarray, model: PalletModel, block: np.ndarray,
     return np.arctan2(cy, cx), d_pose, d_q
 
 
+_CORNERS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float)
+
+
+def _front_corners(model: PalletModel) -> np.ndarray:
+    """(4 ncol, 2) corners of the front-row blocks, block-major (cached per model)."""
+    cached = model.__dict__.get("_front_corners")
+    if cached is None:
+        ncol = model.n_columns
+        cached = corner_points(model, np.repeat(np.arange(ncol), 4), np.tile(_CORNERS, (ncol, 1)))
+        object.__setattr__(model, "_front_corners", cached)
+    return cached
+
+
 def corner_points(model: PalletModel, block: np.ndarray, sign: np.ndarray) -> np.ndarray:
     """(m, 2) nominal block corners in the pallet frame."""
     b = model.blocks[block]
@@ -77,32 +90,58 @@ def corner_bearing_pose(pose: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np
     return np.arctan2(cy, cx), J
 
 
-def block_ranges(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
-                 blocks: np.ndarray, margin: float) -> np.ndarray:
-    """(n, len(blocks)) range of each beam to each listed block alone (its edges facing
-    the scanner, extended by ``margin``), inf = miss: neighbours do not mask it."""
+def _facing_edges(pose: np.ndarray, model: PalletModel, e: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """End points (laser frame) of edges ``e`` at ``pose`` and whether each faces the
+    scanner."""
     c, s = np.cos(pose[2]), np.sin(pose[2])
-    e = np.nonzero(np.isin(model.block, blocks))[0]
     a_p, b_p = model.ends
     R = np.array([[c, -s], [s, c]])
     A, B = a_p[e] @ R.T + pose[:2], b_p[e] @ R.T + pose[:2]
     facing = ((model.normal[e] @ R.T) * (A + B)).sum(axis=1) < 0
+    return A, B, facing
+
+
+def _edge_ranges(cu: np.ndarray, su: np.ndarray, A: np.ndarray, B: np.ndarray,
+                 facing: np.ndarray, margin: float) -> np.ndarray:
+    """Range of beams (unit vectors cu, su, broadcastable to A[..., 0]) to edges A→B,
+    extended by ``margin`` at both ends; inf = miss or edge turned away."""
     d = B - A
-    cu, su = np.cos(phi)[:, None], np.sin(phi)[:, None]
-    D = cu * d[None, :, 1] - su * d[None, :, 0]
+    D = cu * d[..., 1] - su * d[..., 0]
     with np.errstate(divide="ignore", invalid="ignore"):
-        rho = (A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0])[None, :] / D
-        lam = (A[None, :, 0] * su - A[None, :, 1] * cu) / D
-    m = margin / np.hypot(d[:, 0], d[:, 1])[None, :]
-    ok = facing[None, :] & (np.abs(D) > 1e-9) & (lam >= -m) & (lam <= 1.0 + m) & (rho > 0)
-    rho = np.where(ok, rho, np.inf)
-    col = np.searchsorted(blocks, model.block[e])  # blocks sorted
+        rho = (A[..., 0] * B[..., 1] - A[..., 1] * B[..., 0]) / D
+        lam = (A[..., 0] * su - A[..., 1] * cu) / D
+    m = margin / np.hypot(d[..., 0], d[..., 1])
+    ok = facing & (np.abs(D) > 1e-9) & (lam >= -m) & (lam <= 1.0 + m) & (rho > 0)
+    return np.where(ok, rho, np.inf)
+
+
+def block_ranges(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
+                 blocks: np.ndarray, margin: float) -> np.ndarray:
+    """(n, len(blocks)) range of each beam to each listed block alone (its edges facing
+    the scanner, extended by ``margin``), inf = miss: neighbours do not mask it."""
+    e = np.nonzero(np.isin(model.block, blocks))[0]
+    A, B, facing = _facing_edges(pose, model, e)
+    rho = _edge_ranges(np.cos(phi)[:, None], np.sin(phi)[:, None], A[None], B[None],
+                       facing[None], margin)
+    col = np.searchsorted(blocks, model.block[e])  # blocks sorted, edges grouped by block
+    first = np.concatenate([[0], np.nonzero(np.diff(col))[0] + 1])
     out = np.full((phi.size, blocks.size), np.inf)
-    for j in range(blocks.size):
-        sel = col == j
-        if sel.any():
-            out[:, j] = rho[:, sel].min(axis=1)
+    out[:, col[first]] = np.minimum.reduceat(rho, first, axis=1)
     return out
+
+
+def front_block_ranges(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
+                       margin: float) -> np.ndarray:
+    """(ncol, k) range of beams ``phi`` (ncol, k) to the front-row block of their row
+    alone (as ``block_ranges``, one block per beam row: all the silhouette search needs)."""
+    fe = model.front_edges  # (ncol, 4)
+    A, B, facing = _facing_edges(pose, model, fe.ravel())
+    ncol, ne = fe.shape
+    A, B = A.reshape(ncol, 1, ne, 2), B.reshape(ncol, 1, ne, 2)
+    rho = _edge_ranges(np.cos(phi)[..., None], np.sin(phi)[..., None], A, B,
+                       facing.reshape(ncol, 1, ne), margin)
+    return rho.min(axis=2)
 
 
 def observe(all_phi: np.ndarray, all_rho: np.ndarray, pose: np.ndarray, model: PalletModel,
@@ -113,44 +152,42 @@ def observe(all_phi: np.ndarray, all_rho: np.ndarray, pose: np.ndarray, model: P
     For each front-row block, its two extreme-bearing corners are the silhouette; within
     ``window`` beams of each, the outermost beam that returns the block (|Δρ| ≤ tol to the
     block alone) must be followed by one whose return is ≥ ``jump`` farther or absent (a
-    background step, not an occlusion nor a mixed pixel between the two)."""
+    background step, not an occlusion nor a mixed pixel between the two). All blocks and
+    both sides at once."""
     ncol = model.n_columns
-    corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float)
     nb = all_phi.size
     blocks = np.arange(ncol)
-    phis = corner_bearing(pose, model, np.repeat(blocks, 4), np.tile(corners, (ncol, 1)))[0]
-    phis = phis.reshape(ncol, 4)
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    p = _front_corners(model)  # bearings as corner_bearing's
+    phis = np.arctan2(s * p[:, 0] + c * p[:, 1] + pose[1],
+                      c * p[:, 0] - s * p[:, 1] + pose[0]).reshape(ncol, 4)
     # the two extreme-bearing corners of each block and a window of beams around each
     kk = np.stack([phis.argmin(axis=1), phis.argmax(axis=1)], axis=1)  # (ncol, 2)
     steps = np.array([-1, 1])
     cen = np.searchsorted(all_phi, phis[blocks[:, None], kk])  # (ncol, 2)
     offs = np.arange(-window - 1, window + 1)
+    W = offs.size
     idx = np.clip(cen[..., None] + offs, 0, nb - 1)  # (ncol, 2, W)
-    r_all = block_ranges(all_phi[idx.ravel()], pose, model, blocks, 0.03)
-    r_b = r_all[np.arange(idx.size), np.repeat(blocks, 2 * offs.size)].reshape(idx.shape)
+    r_b = front_block_ranges(all_phi[idx.reshape(ncol, 2 * W)], pose, model,
+                             0.03).reshape(idx.shape)
     meas = all_rho[idx]
     with np.errstate(invalid="ignore"):
         on = np.isfinite(r_b) & (np.abs(meas - r_b) <= tol)
-    out_phi, out_blk, out_sign = [], [], []
-    for b in blocks:
-        for t in range(2):
-            o = on[b, t]
-            if not o.any():
-                continue
-            step = steps[t]
-            # outermost on-beam on the side the silhouette faces (step = +1: larger φ)
-            j = int(np.nonzero(o)[0].max() if step > 0 else np.nonzero(o)[0].min())
-            jo = j + step
-            if jo < 0 or jo >= o.size or o[jo] or idx[b, t, jo] == idx[b, t, j]:
-                continue  # the run reaches the window's end: no step seen
-            mo = meas[b, t, jo]
-            if np.isfinite(mo) and mo < r_b[b, t, j] + jump:
-                continue  # an occlusion or a mixed pixel between block and background
-            out_phi.append(0.5 * (all_phi[idx[b, t, j]] + all_phi[idx[b, t, jo]]))
-            out_blk.append(int(b))
-            out_sign.append(corners[kk[b, t]])
-    if not out_phi:
+    # outermost on-beam on the side the silhouette faces (step = +1: larger φ)
+    ar = np.arange(W)
+    j = np.where(steps > 0, np.where(on, ar, -1).max(axis=2), np.where(on, ar, W).min(axis=2))
+    jo = j + steps
+    base = np.arange(2 * ncol).reshape(ncol, 2) * W  # flat index of each window's start
+    fj, fjo = base + np.clip(j, 0, W - 1), base + np.clip(jo, 0, W - 1)
+    i_j, i_jo = idx.ravel()[fj], idx.ravel()[fjo]
+    # a step is seen only inside the window, onto a beam that is not on the block
+    ok = on.any(axis=2) & (jo >= 0) & (jo < W) & ~on.ravel()[fjo] & (i_jo != i_j)
+    mo = meas.ravel()[fjo]
+    with np.errstate(invalid="ignore"):
+        ok &= ~(np.isfinite(mo) & (mo < r_b.ravel()[fj] + jump))  # occlusion, mixed pixel
+    bb, tt = np.nonzero(ok)
+    if bb.size == 0:
         return EMPTY
-    var = np.full(len(out_phi), (increment + 2.0 * half_cone) ** 2 / 12.0 + sigma_phi**2)
-    return Silhouettes(np.array(out_phi), var, np.array(out_blk, dtype=int),
-                       np.array(out_sign).reshape(-1, 2))
+    var = np.full(bb.size, (increment + 2.0 * half_cone) ** 2 / 12.0 + sigma_phi**2)
+    return Silhouettes(0.5 * (all_phi[i_j[bb, tt]] + all_phi[i_jo[bb, tt]]), var,
+                       bb.astype(int), _CORNERS[kk[bb, tt]].reshape(-1, 2))
