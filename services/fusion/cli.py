@@ -33,8 +33,11 @@ def qualify_fusion(
     safety_recompute: int = typer.Option(0, help="Re-run the services/safety campaign "
                                          "with the measured laser errors and N samples "
                                          "(heavy); 0 = read its result file."),
-    depth_gate: float = typer.Option(1.0, help="max_depth_ambiguity_m of the depth-gate "
-                                     "variant (m)."),
+    depth_gate: float | None = typer.Option(None, help="max_depth_ambiguity_m (m) of the "
+                                            "qualified configuration (default: FusionConfig; "
+                                            "0 = off)."),
+    fit_pools: Path | None = typer.Option(None, help="Pools of a seed DISJOINT from --seed: "
+                                          "the size gate is refitted on them."),
     separation_trials: int = typer.Option(400, help="Trials per separation in the "
                                           "distractor-separation study (0 = skip)."),
 ) -> None:
@@ -52,6 +55,19 @@ def qualify_fusion(
         raise InputError("--separation-trials: must be ≥ 0")
     cc = CampaignConfig(seed=seed, scenes=scenes, rendered=rendered,
                         separation_trials=separation_trials)
+    from dataclasses import replace
+
+    from services.fusion.fuse import FusionConfig
+
+    fc = FusionConfig()
+    if depth_gate is not None:
+        if depth_gate < 0:
+            raise InputError("--depth-gate: must be ≥ 0 (0 = off)")
+        fc = replace(fc, max_depth_ambiguity_m=depth_gate or None)
+    if fit_pools is not None and not fit_pools.is_file():
+        raise InputError(f"--fit-pools: {fit_pools}: no such file")
+    if fit_pools is not None and pools.resolve() == fit_pools.resolve():
+        raise InputError("--fit-pools: must differ from --pools (fit on a disjoint seed)")
     if prerender_only:
         from services.fusion.qualify import prerender
 
@@ -62,8 +78,8 @@ def qualify_fusion(
     examples: list = []
     res = run_campaign(cc, pools_path=pools, with_safety=not no_safety,
                        progress=lambda s: err.log(s), examples=examples,
-                       camera_model=camera_model, depth_gate_m=depth_gate, cache=cache,
-                       safety_recompute=safety_recompute)
+                       camera_model=camera_model, cache=cache, fc=fc,
+                       safety_recompute=safety_recompute, fit_pools_path=fit_pools)
     if plots is not None:
         import cv2
 

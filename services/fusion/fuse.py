@@ -30,7 +30,7 @@ from services.fusion.projection import (
     project_camera_points,
     project_identifications,
 )
-from services.fusion.sync import Motion, compensate
+from services.fusion.sync import Motion, beam_time_offset, compensate
 
 
 @dataclass(frozen=True)
@@ -43,27 +43,50 @@ class FusionConfig:
     # with its fitted (k_w, k_h) → "camera" (default: nothing more here). "fusion" shifts the
     # raw peak here with Calibration.camera_correction (for a camera module that does not).
     camera_correction: Literal["fusion", "camera"] = "camera"
+    # Which point of the fork face the (corrected) camera peak denotes: the thesis brings it
+    # to the laser's scan-plane point; services.camera fits eq. 5.10 to the face centre
+    # (half the profile height above the floor, camera_training.md), 1.2 cm above the
+    # S3000 plane — 6.5 px at 2.5 m, so the laser point is projected at that height.
+    camera_reference: Literal["scan_plane", "face_centre"] = "face_centre"
     sync_tolerance_s: float = 0.002  # |δt| treated as simultaneous without odometry
     max_dt_s: float = 0.25  # refuse pairs further apart in time
     max_motion_sigma_m: float = 0.03  # refuse when the motion adds more position σ than this
     sigma_v: tuple[float, float] = (0.01, 0.03)  # odometry σ_v = a + b·|v|   (m/s)
     sigma_omega: tuple[float, float] = (0.005, 0.03)  # σ_ω = a + b·|ω|   (rad/s)
     sigma_dt: float = 0.002  # timestamp jitter between the two sensors (s)
+    # §5.4: a scan is stamped at its first beam; the pallet's own beams fire later (its
+    # bearing / 2π of a period). With odometry, fuse() compensates from that instant.
+    beam_timing: bool = True
     min_depth_m: float = 0.1  # in front of the camera
     image_margin_px: float = 0.0
     require_full_face: bool = True  # both face edges at the scan plane must be in view
     face_width_m: float | None = None  # None → the calibration's pallet profile
     # Extension (not in the thesis): the camera box width must agree with the face width the
-    # laser pose predicts, |ln(w_box / (size_ratio · w_expected))| ≤ size_gate. It resolves
-    # the depth ambiguity along a camera ray that eq. 5.9 alone cannot at long range.
-    # None = off (thesis behaviour); size_ratio = the camera model's box / face convention.
-    size_gate: float | None = None
-    size_ratio: float = 1.0
+    # laser pose predicts, |ln(w_box / (size_ratio · w_expected))| ≤ size_gate: a gross scale
+    # mismatch means the two sensors saw different objects. size_ratio = the camera model's
+    # box / face convention. Fitted on the seed-1 rendered pools (disjoint from the reported
+    # seed 0; docs/qualification/fusion_pools_fit.json, camera model of 00:06 UTC Dec 13):
+    # median box/face ratio and 1.25 × the 99.5 % quantile of |ln(r / median)|. Refit
+    # (`forksight qualify fusion --fit-pools`) when the camera model changes.
+    # None = off (thesis behaviour).
+    size_gate: float | None = 0.212
+    size_ratio: float = 1.056
     # Extension: eq. 5.9 cannot tell a point from one further along the floor on the same
-    # camera ray; the pixel shift per metre shrinks like d². A pair is confirmable only if an
-    # object ``max_depth_ambiguity_m`` nearer or further would already be incompatible
-    # (MHD ≥ threshold). None = off (thesis behaviour).
-    max_depth_ambiguity_m: float | None = None
+    # camera ray; the pixel shift per metre shrinks like d². The ambiguity rule is applied to
+    # the laser pallet's "twins", hypothetical objects on the floor D = max_depth_ambiguity_m
+    # away from it in every direction: a pair is confirmable only if the camera
+    # identification is incompatible (MHD ≥ threshold) with all of them — the image itself
+    # must rule out another object D away. To first order an object s metres away can then
+    # be confirmed only if s < min(Δd, D − Δd) ≤ D/2 (Δd = the eq. 5.9 slide along the ray,
+    # depth_ambiguity()): D = 1.0 m keeps every confusable object within 0.5 m, below the
+    # campaign's 0.8 m distractor spacing; true pairs are refused only where Δd ≳ D (beyond
+    # ~5.5 m). Chosen on seed 1 (see fusion_method.md). None = off (thesis behaviour).
+    max_depth_ambiguity_m: float | None = 1.0
+
+    @classmethod
+    def thesis(cls, **kw: object) -> FusionConfig:
+        """The thesis's fusion alone: eq. 5.9 + ambiguity rule, no extension gates."""
+        return cls(**{"size_gate": None, "max_depth_ambiguity_m": None, **kw})
 
 
 def _divergence(cal: Calibration, cfg: FusionConfig) -> float:
@@ -72,6 +95,25 @@ def _divergence(cal: Calibration, cfg: FusionConfig) -> float:
     from forksight.sim.laser import laser_model
 
     return float(laser_model(cal.laser_model).divergence_deg)
+
+
+def _beam_offsets_ns(laser_ids: list[LaserIdentification], cal: Calibration) -> np.ndarray:
+    """ns from each identification's stamp to the instant its pallet was scanned."""
+    from forksight.sim.laser import laser_model
+
+    m = laser_model(cal.laser_model)
+    xy = np.array([[li.x, li.y] for li in laser_ids], dtype=float).reshape(-1, 2)
+    off = beam_time_offset(xy, float(m.start_angle), float(m.period_s))
+    return np.round(off * 1e9).astype(np.int64)
+
+
+def reference_height(cal: Calibration, cfg: FusionConfig) -> float:
+    """z in the laser frame of the face point the camera peak denotes (0 = scan plane)."""
+    if cfg.camera_reference == "scan_plane":
+        return 0.0
+    from forksight.profiles import pallet_profile
+
+    return 0.5 * float(pallet_profile(cal.pallet_profile).height) - float(cal.laser_height)
 
 
 def _face_width(cal: Calibration, cfg: FusionConfig) -> float:
@@ -139,6 +181,32 @@ def depth_ambiguity(poses: np.ndarray, J: np.ndarray, C_l: np.ndarray, C_c: np.n
     return threshold / np.sqrt(np.maximum(m2, 1e-18))
 
 
+def twin_distance(poses: np.ndarray, C_l: np.ndarray, peaks: np.ndarray, C_c: np.ndarray,
+                  cal: Calibration, cfg: FusionConfig, radius_m: float, n_dir: int = 72
+                  ) -> np.ndarray:
+    """(L, C) smallest eq. 5.9 distance between each camera identification and the laser
+    point's "twins": hypothetical objects on the floor ``radius_m`` away from it in n_dir
+    directions (the first along the camera's floor ray, so the nearer/further twins are
+    exact). ∞ for twins behind the camera. Small = the camera could as well be seeing an
+    object that far from the laser's pallet."""
+    n, m = len(poses), len(peaks)
+    if n == 0 or m == 0:
+        return np.full((n, m), np.inf)
+    foot = np.asarray(cal.laser_T_camera, dtype=float)[:2]
+    ray = np.arctan2(poses[:, 1] - foot[1], poses[:, 0] - foot[0])
+    phi = ray[:, None] + 2.0 * np.pi * np.arange(n_dir)[None, :] / n_dir  # (L, K)
+    twins = poses[:, None, :2] + radius_m * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+    pts = np.column_stack([twins.reshape(-1, 2), np.full(n * n_dir, reference_height(cal, cfg))])
+    pc = laser_to_camera(cal.laser_T_camera, pts)
+    ok = pc[:, 2] > cfg.min_depth_m
+    uv = np.zeros((n * n_dir, 2))
+    uv[ok] = project_camera_points(intrinsic_vector(cal.intrinsics), pc[ok])
+    Cl = np.repeat(C_l, n_dir, axis=0)  # the laser's C* carried to its twins (first order)
+    D = mahalanobis_matrix(uv, Cl, peaks, C_c)  # eq. 5.9, (L·K, C)
+    D[~ok] = np.inf
+    return D.reshape(n, n_dir, m).min(axis=1)
+
+
 def _motion(odometry: Odometry | Motion | None, cfg: FusionConfig) -> Motion | None:
     if odometry is None or isinstance(odometry, Motion):
         return odometry
@@ -163,6 +231,9 @@ def fuse(laser_ids: list[LaserIdentification], camera_ids: list[CameraIdentifica
     if camera_t_ns is None:
         camera_t_ns = camera_ids[0].t_ns if camera_ids else (int(lt[0]) if n else 0)
     motion = _motion(odometry, cfg)
+    if motion is not None and cfg.beam_timing and n:
+        # without odometry the stamps are compared as reported (nothing to compensate with)
+        lt = lt + _beam_offsets_ns(laser_ids, cal)
     vl = cal.vehicle_T_laser_pose
 
     poses = np.zeros((n, 3))
@@ -187,7 +258,8 @@ def fuse(laser_ids: list[LaserIdentification], camera_ids: list[CameraIdentifica
         poses[i], covs[i] = comp.pose, comp.cov
 
     proj = project_identifications(poses[:, :2], covs[:, :2, :2], cal.laser_T_camera,
-                                   cal.laser_T_camera_cov, cal.intrinsics, _divergence(cal, cfg))
+                                   cal.laser_T_camera_cov, cal.intrinsics, _divergence(cal, cfg),
+                                   reference_height(cal, cfg))
     centre_in = _in_image(proj.uv, proj.depth - cfg.min_depth_m + 1e-12, cal.intrinsics.width,
                           cal.intrinsics.height, cfg.image_margin_px)
     visible = centre_in & (face_in_view(poses, cal, cfg) if cfg.require_full_face else True)
@@ -208,11 +280,11 @@ def fuse(laser_ids: list[LaserIdentification], camera_ids: list[CameraIdentifica
         box_w = np.array([c.bbox[2] - c.bbox[0] for c in cams], dtype=float)
         with np.errstate(invalid="ignore", divide="ignore"):
             pair_mask = np.abs(np.log(box_w[None, :] / exp_w[:, None])) <= cfg.size_gate
-    depth_amb = np.zeros(D.shape)
+    depth_ok = np.ones(D.shape, dtype=bool)
     if cfg.max_depth_ambiguity_m is not None and cams:
-        depth_amb = depth_ambiguity(poses, proj.jacobian, proj.cov, ccov, cal, cfg.threshold)
-        ok = depth_amb <= cfg.max_depth_ambiguity_m
-        pair_mask = ok if pair_mask is None else pair_mask & ok
+        depth_ok = twin_distance(poses, proj.cov, peaks, ccov, cal, cfg,
+                                 cfg.max_depth_ambiguity_m) >= cfg.threshold
+        pair_mask = depth_ok if pair_mask is None else pair_mask & depth_ok
     # The ambiguity rule sees eq. 5.9 alone: an extra gate may veto a pair but never
     # resolve an ambiguity ("better a missed identification than a wrong one").
     assoc = associate(D, cfg.threshold, laser_mask=usable)
@@ -239,9 +311,9 @@ def fuse(laser_ids: list[LaserIdentification], camera_ids: list[CameraIdentifica
         elif j < 0 and pair_mask is not None and bool(
                 np.any((row < cfg.threshold) & ~pair_mask[i])):
             k_ = int(np.argmin(np.where(row < cfg.threshold, row, np.inf)))
-            reason = (f"depth ambiguous: the image cannot separate objects ±{depth_amb[i, k_]:.2f}"
-                      " m along the camera ray" if depth_amb[i, k_] > (
-                          cfg.max_depth_ambiguity_m or np.inf)
+            reason = (f"depth ambiguous: the camera identification also fits an object "
+                      f"{cfg.max_depth_ambiguity_m:.2f} m away from the laser pallet"
+                      if not depth_ok[i, k_]
                       else "camera box size disagrees with the laser distance (size gate)")
         elif j < 0:
             reason = ("no compatible camera identification" if best < 0

@@ -87,7 +87,7 @@ def campaign_charts(result: dict[str, Any], out_dir: Path) -> list[Path]:
                         label=f"{name} (n={v.size}; {np.sum(v >= 6)} ≥ 6 not shown)")
         ax.plot(r, r * np.exp(-r * r / 2), "k-", lw=1, label="honest covariances (χ₂)")
         ax.axvline(3.0, color="r", lw=0.8, ls=":", label="threshold 3")
-        ax.set_xlabel("eq. 5.9 distance, true laser pallet → nearest camera id")
+        ax.set_xlabel("eq. 5.9 distance of true pairs (laser pallet ↔ its camera id)")
         ax.legend(fontsize=7)
         fig.tight_layout()
         f2 = out_dir / "fusion_mahalanobis.png"

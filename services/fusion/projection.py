@@ -187,10 +187,14 @@ def input_covariance(ext_cov: ArrayLike, intr_cov: ArrayLike, xy_cov: ArrayLike,
 
 def project_identifications(xy: ArrayLike, xy_cov: ArrayLike, xyzrpy: ArrayLike,
                             ext_cov: ArrayLike, intr: CameraIntrinsics,
-                            divergence_deg: float) -> Projection:
-    """Project (N, 2) scan-plane pallet positions (laser frame) with their (N, 2, 2) cov."""
+                            divergence_deg: float, z: float = 0.0) -> Projection:
+    """Project (N, 2) pallet positions (laser frame) with their (N, 2, 2) cov.
+
+    ``z`` = 0 is the thesis's scan-plane point (§5.3); a camera whose corrected peak denotes
+    another point of the face (e.g. its centre) is compared at that height instead.
+    """
     xy = np.asarray(xy, dtype=float).reshape(-1, 2)
-    pts = np.column_stack([xy, np.zeros(len(xy))])  # z = 0 at the scan plane (§5.3)
+    pts = np.column_stack([xy, np.full(len(xy), float(z))])  # eq. 5.1 input point
     q = intrinsic_vector(intr)
     uv, depth, J = projection_jacobian(xyzrpy, q, pts)
     sz = beam_height_sigma(np.hypot(xy[:, 0], xy[:, 1]), divergence_deg)

@@ -34,9 +34,15 @@ from forksight.formats import CameraIntrinsics
 from forksight.geometry import Pose2, wrap_angle
 from forksight.messages import CameraIdentification, FusedIdentification, LaserIdentification
 from forksight.uncertainty import nees_consistent
-from services.fusion.fuse import FusionConfig, expected_face_width_px, face_in_view, fuse
-from services.fusion.sync import Motion, arc_motion
-from services.fusion.synthetic import camera_id, laser_id, true_pixel
+from services.fusion.fuse import (
+    FusionConfig,
+    expected_face_width_px,
+    face_in_view,
+    fuse,
+    reference_height,
+)
+from services.fusion.sync import Motion, arc_motion, beam_time_offset
+from services.fusion.synthetic import camera_id, floor_point, laser_id, true_pixel
 
 DIST_BINS = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.01)
 T0 = 1_767_225_600 * 1_000_000_000
@@ -83,9 +89,12 @@ class Tally:
     laser_fp: int = 0
     camera_fp: int = 0
     by_dist: dict[str, list[int]] = field(default_factory=dict)  # bin → [n, laser, confirmed]
-    true_pair_mhd: list[float] = field(default_factory=list)
+    true_pair_mhd: list[float] = field(default_factory=list)  # eq. 5.9 of the TRUE pair
+    true_min_mhd: list[float] = field(default_factory=list)  # true laser → nearest camera
     false_pair_min_mhd: list[float] = field(default_factory=list)
     false_examples: list[dict[str, Any]] = field(default_factory=list)
+    # why envelope pallets found by both identifiers were not confirmed (reason → count)
+    missed_given_both: dict[str, int] = field(default_factory=dict)
 
     def add(self, other: Tally) -> None:
         for k, v in asdict(other).items():
@@ -96,11 +105,15 @@ class Tally:
             for i in range(3):
                 acc[i] += v[i]
         self.true_pair_mhd += other.true_pair_mhd
+        self.true_min_mhd += other.true_min_mhd
         self.false_pair_min_mhd += other.false_pair_min_mhd
         self.false_examples += other.false_examples
+        for k, v in other.missed_given_both.items():
+            self.missed_given_both[k] = self.missed_given_both.get(k, 0) + v
 
     def summary(self) -> dict[str, Any]:
-        q = np.asarray(self.true_pair_mhd)
+        q = np.asarray(self.true_min_mhd)
+        tp = np.asarray(self.true_pair_mhd)
         bins = {k: {"pallets": v[0], "laser_found": v[1], "confirmed": v[2],
                     "confirmed_ratio": v[2] / v[0] if v[0] else None}
                 for k, v in sorted(self.by_dist.items())}
@@ -127,8 +140,17 @@ class Tally:
                                        "p95": float(np.quantile(q, 0.95)),
                                        "share_below_3": float(np.mean(q < 3.0))}
                                       if q.size else None),
+            # eq. 5.9 between a true laser pallet and the camera identification OF THAT
+            # pallet: χ² with 2 dof when every injected error is inside the covariances
+            # (median 1.177, 98.89 % below 3)
+            "true_pair_mahalanobis": ({"n": int(tp.size), "median": float(np.median(tp)),
+                                       "p95": float(np.quantile(tp, 0.95)),
+                                       "share_below_3": float(np.mean(tp < 3.0)),
+                                       "mean_d2": float(np.mean(tp**2))}
+                                      if tp.size else None),
             "by_distance": bins,
             "false_examples": self.false_examples[:10],
+            "missed_given_both": dict(sorted(self.missed_given_both.items())),
         }
 
 
@@ -146,10 +168,21 @@ def _match_truth(pose: np.ndarray, truth: np.ndarray, cc: CampaignConfig) -> int
     return int(np.argmin(np.where(ok, d, np.inf))) if ok.any() else -1
 
 
+def _pair_mhd(f: FusedIdentification, cam: CameraIdentification) -> float | None:
+    """Eq. 5.9 between a fused laser projection and a given camera identification."""
+    if f.projected is None or f.projected_covariance is None:
+        return None
+    e = np.asarray(cam.peak, dtype=float) - np.asarray(f.projected, dtype=float)
+    S = np.asarray(f.projected_covariance, dtype=float) + np.asarray(cam.covariance, dtype=float)
+    return float(np.sqrt(max(float(e @ np.linalg.solve(S, e)), 0.0)))
+
+
 def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.ndarray,
-             cc: CampaignConfig, tag: str = "", cam_found: np.ndarray | None = None) -> Tally:
-    """Score one scene: truth poses (n, 3) in the laser frame at the laser instant;
-    ``cam_found`` marks truths the camera identifier found (to isolate the fusion)."""
+             cc: CampaignConfig, tag: str = "", cam_found: np.ndarray | None = None,
+             true_cams: list[CameraIdentification | None] | None = None) -> Tally:
+    """Score one scene: truth poses (n, 3) in the laser frame at the laser stamp;
+    ``cam_found`` marks truths the camera identifier found (to isolate the fusion) and
+    ``true_cams`` gives that camera identification, for the true-pair eq. 5.9 statistic."""
     t = Tally(scenes=1, pallets=len(truth))
     owner = [_match_truth(f.laser.pose, truth, cc) for f in fused]
     for f, k in zip(fused, owner, strict=True):
@@ -159,8 +192,13 @@ def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.nd
                 t.false_pair_min_mhd.append(float(f.mahalanobis))
         if f.reason and f.reason.startswith("asynchrony"):
             t.refused_async += 1
-        elif f.mahalanobis is not None:  # a real pallet: its nearest camera distribution
-            t.true_pair_mhd.append(float(f.mahalanobis))
+        elif k >= 0 and f.visible:
+            if f.mahalanobis is not None:  # a real pallet: its nearest camera distribution
+                t.true_min_mhd.append(float(f.mahalanobis))
+            cam = true_cams[k] if true_cams is not None else None
+            d = _pair_mhd(f, cam) if cam is not None else None
+            if d is not None:
+                t.true_pair_mhd.append(d)
         if f.confirmed:
             t.confirmed += 1
             if k < 0:
@@ -189,6 +227,9 @@ def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.nd
             if cam_found is not None and found and cam_found[i]:
                 t.env_both_found += 1
                 t.env_confirmed_given_both += conf
+                if not conf:
+                    why = (fused[mine[0]].reason or "?").split(":")[0].split(" (")[0]
+                    t.missed_given_both[why] = t.missed_given_both.get(why, 0) + 1
     return t
 
 
@@ -217,6 +258,19 @@ def at_camera(poses: np.ndarray, vl: Pose2, v: float, w: float, dt: float) -> np
     M = arc_motion(v, w, dt)[0]
     L = vl.inverse().compose(M.inverse().compose(vl))
     return np.array([L.compose(Pose2.from_array(p)).as_array() for p in poses]).reshape(-1, 3)
+
+
+def at_beam_time(poses: np.ndarray, vl: Pose2, v: float, w: float,
+                 laser: str = "sick_s3000") -> np.ndarray:
+    """True poses (laser frame at the scan stamp) in the laser frame at the instant each
+    pallet's own beams fired — what a single-scan identification measures (§5.4)."""
+    from forksight.sim.laser import laser_model
+
+    m = laser_model(laser)
+    P = np.asarray(poses, dtype=float).reshape(-1, 3)
+    tb = beam_time_offset(P[:, :2], float(m.start_angle), float(m.period_s))
+    return np.array([at_camera(p[None, :], vl, v, w, float(t))[0]
+                     for p, t in zip(P, tb, strict=True)]).reshape(-1, 3)
 
 
 # --------------------------------------------------------------------------- pools
@@ -375,9 +429,13 @@ def statistical_scene(i: int, cal: Calibration, true_cal: Calibration, pools: Po
         d = float(np.hypot(p[0], p[1]))
         if rng.random() < pools.laser_p_detect(d, p[2]):
             e, C = pools.laser_error(d, rng)
-            lasers.append(laser_id(p + e, C, None, T0))
+            # stamped at the scan's first beam, measured when its own beams fired (§5.4)
+            lasers.append(laser_id(at_beam_time(p[None, :], vl, v, w, true_cal.laser_model)[0] + e,
+                                    C, None, T0))
     for p in fool_l:
-        lasers.append(laser_id(p, pools.fp_laser_cov(rng), None, T0))
+        lasers.append(laser_id(at_beam_time(p[None, :], vl, v, w, true_cal.laser_model)[0],
+                               pools.fp_laser_cov(rng),
+                               None, T0))
     if pools.laser_fp:  # plus one recorded false positive of the real identifier
         pose, C = pools.laser_fp[int(rng.integers(len(pools.laser_fp)))]
         if all(np.hypot(pose[0] - q[0], pose[1] - q[1]) >= 1.0 for q in truth_a):
@@ -387,18 +445,20 @@ def statistical_scene(i: int, cal: Calibration, true_cal: Calibration, pools: Po
     tc = at_camera(truth_a, vl, v, w, dt)
     in_view = face_in_view(tc, true_cal, fc) if len(tc) else np.zeros(0, dtype=bool)
     cam_found = np.zeros(len(tc), dtype=bool)
+    true_cams: list[CameraIdentification | None] = [None] * len(tc)
     for k, (p, vis) in enumerate(zip(tc, in_view, strict=True)):
         d = float(np.hypot(p[0], p[1]))
         if vis and rng.random() < pools.camera_p_detect(d):
             cam_found[k] = True
-            uv, z = true_pixel(true_cal, [p[:2]])
+            uv, z = true_pixel(true_cal, [p[:2]], reference_height(true_cal, fc))
             e, C, r = pools.camera_error(d, rng)
             w_exp = float(expected_face_width_px(p[None, :], true_cal, fc)[0])
             r *= w_exp / (true_cal.intrinsics.K[0, 0] * 0.8 / z[0])  # yawed face → narrower
             cams.append(camera_id(uv[0] + e, z[0], true_cal, C, None, t_c, width_ratio=r))
+            true_cams[k] = cams[-1]
     fc_a = at_camera(np.array(fool_c).reshape(-1, 3), vl, v, w, dt)
     for p in fc_a:
-        uv, z = true_pixel(true_cal, [p[:2]])
+        uv, z = true_pixel(true_cal, [p[:2]], reference_height(true_cal, fc))
         if z[0] > 0.3 and 0 <= uv[0, 0] < true_cal.intrinsics.width and \
                 0 <= uv[0, 1] < true_cal.intrinsics.height:
             C = pools.fp_camera_cov(rng)
@@ -408,12 +468,26 @@ def statistical_scene(i: int, cal: Calibration, true_cal: Calibration, pools: Po
             cams.append(camera_id(uv[0] + e, z[0], true_cal, C, None, t_c, width_ratio=r))
             n_cfp += 1
     if pools.camera_fp:  # plus one recorded false positive of the real camera identifier
-        peak, C, bb = pools.camera_fp[int(rng.integers(len(pools.camera_fp)))]
-        cams.append(CameraIdentification(bbox=tuple(bb), peak=(peak[0], peak[1]),
-                                         covariance=C, score=1.0, accepted=True))
-        n_cfp += 1
+        # ... standing (like every distractor) ≥ clearance_m from the pallets and the
+        # laser-fooling objects: where its ray meets the face-centre plane. Closer, it would
+        # be ONE object fooling both sensors, which is outside the target and which no
+        # laser/camera check can tell from a pallet.
+        others = np.concatenate([tc[:, :2], at_camera(np.array(
+            [li.pose for li in lasers if _match_truth(li.pose, truth_a, cc) < 0]).reshape(-1, 3),
+            vl, v, w, dt)[:, :2]])
+        z_ref = reference_height(true_cal, fc)
+        for _ in range(5):
+            peak, C, bb = pools.camera_fp[int(rng.integers(len(pools.camera_fp)))]
+            q = floor_point(true_cal, peak, z_ref)
+            if q is None or not len(others) or \
+                    np.min(np.hypot(*(others - q).T)) >= cc.clearance_m:
+                cams.append(CameraIdentification(bbox=tuple(bb), peak=(peak[0], peak[1]),
+                                                 covariance=C, score=1.0, accepted=True))
+                n_cfp += 1
+                break
     fused = fuse(lasers, cams, cal, T0, t_c, odometry=_odometry(v, w, rng, fc), config=fc)
-    t = evaluate(fused, truth_a, in_view, cc, tag=f"stat-{i}", cam_found=cam_found)
+    t = evaluate(fused, truth_a, in_view, cc, tag=f"stat-{i}", cam_found=cam_found,
+                 true_cams=true_cams)
     t.camera_fp += n_cfp
     return t
 
@@ -447,7 +521,7 @@ def separation_study(cc: CampaignConfig, pools: Pools, cal: Calibration, fc: Fus
             p = np.array([d * math.cos(b), d * math.sin(b), math.radians(rng.uniform(-30, 30))])
             a = rng.uniform(0, 2 * math.pi)
             q = p[:2] + s * np.array([math.cos(a), math.sin(a)])
-            uv, z = true_pixel(cal, [q])
+            uv, z = true_pixel(cal, [q], reference_height(cal, fc))
             if z[0] <= 0.3:
                 continue
             C = pools.fp_camera_cov(rng)
@@ -478,11 +552,13 @@ class RenderedRecord:
     in_view: np.ndarray
     tag: str
     cam_found: np.ndarray
+    true_cams: list[CameraIdentification | None] = field(default_factory=list)
 
     def evaluate(self, cal: Calibration, cc: CampaignConfig, fc: FusionConfig) -> Tally:
         fused = fuse(self.lasers, self.cams, cal, self.t_l, self.t_c, odometry=self.motion,
                      config=fc)
-        t = evaluate(fused, self.truth, self.in_view, cc, tag=self.tag, cam_found=self.cam_found)
+        t = evaluate(fused, self.truth, self.in_view, cc, tag=self.tag, cam_found=self.cam_found,
+                     true_cams=self.true_cams or None)
         t.camera_fp += int(sum(c.accepted for c in self.cams)) - int(self.cam_found.sum())
         return t
 
@@ -571,8 +647,12 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
     # camera ids ↔ truth (accepted ids; peaks already corrected by the camera module)
     used: set[int] = set()
     cam_found = np.zeros(len(truth), dtype=bool)
+    true_cams: list[CameraIdentification | None] = [None] * len(truth)
     for k, ct in enumerate(cam_truth):
-        sp, bb = ct.get("scanplane_center_px"), ct.get("bbox")
+        # the renderer's pixel of the face point the camera peak denotes
+        sp = ct.get("face_center_px" if fc.camera_reference == "face_centre"
+                    else "scanplane_center_px")
+        bb = ct.get("bbox")
         if not in_view[k] or sp is None or bb is None:
             continue
         tol = max(0.25 * (bb[2] - bb[0]), 8.0)
@@ -587,27 +667,30 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
             used.add(best)
             cam_found[k] = True
             c = cams[best]
+            true_cams[k] = c
             w_exp = float(expected_face_width_px(tcam[k:k + 1], cal, fc)[0])
             pools.camera_tp.append((d, [c.peak[0] - sp[0], c.peak[1] - sp[1]], c.covariance,
                                     (c.bbox[2] - c.bbox[0]) / w_exp))
-    t = evaluate(fused, truth, in_view, cc, tag=f"rendered-{i}", cam_found=cam_found)
+    t = evaluate(fused, truth, in_view, cc, tag=f"rendered-{i}", cam_found=cam_found,
+                 true_cams=true_cams)
     for j, c in enumerate(cams):
         if c.accepted and j not in used:
             pools.camera_fp.append(([c.peak[0], c.peak[1]], c.covariance, list(c.bbox)))
             t.camera_fp += 1
     if records is not None:
         records.append(RenderedRecord(lasers, cams, scan.t_ns, t_c, motion, truth, in_view,
-                                      f"rendered-{i}", cam_found))
+                                      f"rendered-{i}", cam_found, true_cams))
     if examples is not None and len(examples) < 4 and any(f.visible for f in fused) and (
             t.confirmed or t.laser_fp):
         examples.append((i, cap.render.image, fused))
-    # pools: laser
+    # pools: laser errors against the pallet where it was when its beams fired (§5.4)
+    beam_truth = at_beam_time(truth, cal.vehicle_T_laser_pose, v, w, cal.laser_model)
     for li in lasers:
         k = _match_truth(li.pose, truth, cc)
         if k < 0:
             pools.laser_fp.append((li.pose.tolist(), li.covariance))
         else:
-            e = li.pose - truth[k]
+            e = li.pose - beam_truth[k]
             e[2] = wrap_angle(e[2])
             pools.laser_tp.append((float(np.hypot(*truth[k, :2])), e.tolist(), li.covariance))
     for k, p in enumerate(truth):
@@ -622,9 +705,13 @@ def run_rendered(cc: CampaignConfig, cal: Calibration, fc: FusionConfig, pools: 
                  progress: Callable[[int], None] | None = None,
                  examples: list | None = None, records: list | None = None,
                  camera_model: str | None = None, cache: Path | None = None) -> Tally:
+    from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config
     from services.camera.identifier import CameraIdentifier
 
-    camera = CameraIdentifier.load(camera_model) if camera_model else CameraIdentifier.load()
+    # the committed camera.yaml carries low_light_blur and the refitted cov_scale: the model
+    # file alone does not
+    _, det_cfg = load_camera_config(DEFAULT_CAMERA_YAML)
+    camera = CameraIdentifier.load(camera_model, det_cfg)
     total = Tally()
     pools.source = "rendered"
     for i in range(cc.rendered):
@@ -736,31 +823,52 @@ def pool_honesty(pools: Pools) -> dict[str, Any]:
     return out
 
 
-def variant_configs(fc: FusionConfig, pools: Pools, depth_m: float) -> dict[str, Any]:
-    """The extensions, each alone on top of ``fc``: (config, description)."""
-    ratio, tol = pools.size_gate()
-    out: dict[str, Any] = {}
-    if fc.max_depth_ambiguity_m is None:
-        out["depth_gate"] = (replace(fc, max_depth_ambiguity_m=depth_m),
-                             f"depth-ambiguity gate ON ({depth_m} m)")
-    if fc.size_gate is None:
-        out["size_gate"] = (replace(fc, size_gate=tol, size_ratio=ratio),
-                            f"size gate ON (size_ratio {ratio:.3f}, |ln| tolerance {tol:.3f}, "
-                            "fitted on the pools' true detections)")
+def variant_configs(fc: FusionConfig) -> dict[str, Any]:
+    """The thesis fusion alone and each extension gate alone, next to ``fc``:
+    (config, description)."""
+    out: dict[str, Any] = {"thesis": (replace(fc, size_gate=None, max_depth_ambiguity_m=None),
+                                      "thesis fusion alone: eq. 5.9 + ambiguity rule, no gates")}
+    if fc.max_depth_ambiguity_m is not None and fc.size_gate is not None:
+        out["depth_gate_only"] = (replace(fc, size_gate=None),
+                                  f"twin rule only (objects {fc.max_depth_ambiguity_m} m away)")
+        out["size_gate_only"] = (replace(fc, max_depth_ambiguity_m=None),
+                                 f"size gate only (ratio {fc.size_ratio:.3f}, |ln| ≤ "
+                                 f"{fc.size_gate:.3f})")
     return out
+
+
+def describe_config(fc: FusionConfig) -> str:
+    gates = []
+    if fc.max_depth_ambiguity_m is not None:
+        gates.append(f"twin rule ({fc.max_depth_ambiguity_m} m)")
+    if fc.size_gate is not None:
+        gates.append(f"size gate ratio {fc.size_ratio:.3f}, |ln| ≤ {fc.size_gate:.3f}")
+    return f"eq. 5.9 < {fc.threshold:g} + ambiguity rule" + (
+        " + " + " + ".join(gates) if gates else " (thesis)")
 
 
 def run_campaign(cc: CampaignConfig, pools_path: Path | None = None,
                  fc: FusionConfig | None = None, with_safety: bool = True,
                  progress: Callable[[str], None] | None = None,
                  examples: list | None = None, with_variants: bool = True,
-                 camera_model: str | None = None, depth_gate_m: float = 1.0,
-                 cache: Path | None = None, safety_recompute: int = 0) -> dict[str, Any]:
+                 camera_model: str | None = None, cache: Path | None = None,
+                 safety_recompute: int = 0, fit_pools_path: Path | None = None
+                 ) -> dict[str, Any]:
     """The whole campaign as one JSON-able dict (plus ``_mhd`` raw distances for plots,
-    which the CLI strips before printing)."""
+    which the CLI strips before printing). ``fit_pools_path``: pools of a DISJOINT seed on
+    which the size gate is refitted (never the reported seed's own pools)."""
     cal = default_calibration()
     fc = fc or FusionConfig()
     say = progress or (lambda s: None)
+    fit: dict[str, Any] = {"size_gate": "FusionConfig default"}
+    if fit_pools_path is not None and fc.size_gate is not None:
+        fp = Pools.load(fit_pools_path)
+        ratio, tol = fp.size_gate()
+        fit = {"source": str(fit_pools_path), "pool_scenes": fp.scenes,
+               "camera_true": len(fp.camera_tp), "size_ratio": ratio, "size_gate": tol,
+               "default_size_ratio": FusionConfig().size_ratio,
+               "default_size_gate": FusionConfig().size_gate}
+        fc = replace(fc, size_ratio=ratio, size_gate=tol)
     pools = Pools()
     rendered = None
     records: list[RenderedRecord] = []
@@ -777,8 +885,7 @@ def run_campaign(cc: CampaignConfig, pools_path: Path | None = None,
     t2 = time.perf_counter()
     sep = separation_study(cc, pools, cal, fc) if cc.separation_trials > 0 else None
     variants: dict[str, Any] = {}
-    for name, (fv, what) in (variant_configs(fc, pools, depth_gate_m).items()
-                             if with_variants else []):
+    for name, (fv, what) in (variant_configs(fc).items() if with_variants else []):
         rv = Tally()
         for r in records:
             rv.add(r.evaluate(cal, cc, fv))
@@ -823,7 +930,8 @@ def run_campaign(cc: CampaignConfig, pools_path: Path | None = None,
                                                 if pools.width_ratios().size else None),
                   **pool_honesty(pools),
                   **({"assumed": ASSUMED} if pools.source == "assumed" else {})},
-        "config": {"campaign": asdict(cc), "fusion": asdict(fc)},
+        "config": {"campaign": asdict(cc), "fusion": asdict(fc),
+                   "fusion_summary": describe_config(fc), "fit": fit},
         "_mhd": {"rendered": rendered.true_pair_mhd if rendered else [],
                  "statistical": stat.true_pair_mhd},
     }
@@ -845,6 +953,12 @@ def markdown_report(res: dict[str, Any]) -> str:
          f"Targets: {res['targets']['envelope']}: ≥ 95 % confirmed; 0 confirmed false "
          "positives, with distractors that fool one sensor and laser–camera asynchrony up to "
          "100 ms at up to 1 m/s.", "",
+         f"Qualified configuration (tiers `rendered`, `statistical`, headline): "
+         f"{res['config']['fusion_summary']}. Size gate: " + (
+             f"refitted on `{res['config']['fit']['source']}` (a seed disjoint from the "
+             f"reported seed {res['config']['campaign']['seed']}; "
+             f"{res['config']['fit']['camera_true']} true camera detections)"
+             if res['config']['fit'].get('source') else "FusionConfig default") + ".", "",
          "| tier | what was measured | scenes | pallets in envelope | confirmed | laser found "
          "| confirmed given laser | confirmed given both found | confirmed false | laser FPs "
          "| camera FPs |",
@@ -872,12 +986,20 @@ def markdown_report(res: dict[str, Any]) -> str:
         cells = [f"{_pct(bd[b]['confirmed_ratio'])} (n={bd[b]['pallets']})" if b in bd else "—"
                  for b in bins]
         L.append(f"| {name} | " + " | ".join(cells) + " |")
+    L += ["", "## Eq. 5.9 distance of true pairs (honesty of the summed covariances)", "",
+          "A true laser pallet and the camera identification of the same pallet: χ² with 2 "
+          "dof when every error the campaign injects (identifier errors, per-vehicle "
+          "calibration error, asynchrony residual, scan timing) is inside the covariances "
+          "fusion uses — median 1.18, 98.9 % below 3, mean d² = 2.", "",
+          "| tier | n | median | p95 | share < 3 | mean d² "
+          "| nearest camera id: median / share < 3 |",
+          "|---|---|---|---|---|---|---|"]
     for name, t in rows:
-        m = t.get("true_laser_min_mahalanobis")
+        m, q = t.get("true_pair_mahalanobis"), t.get("true_laser_min_mahalanobis")
         if m:
-            L.append(f"\n{name}: eq. 5.9 distance of true laser pallets to their nearest camera "
-                     f"identification: median {m['median']:.2f}, share < 3: "
-                     f"{_pct(m['share_below_3'])} (n={m['n']}).")
+            near = f"{q['median']:.2f} / {_pct(q['share_below_3'])}" if q else "—"
+            L.append(f"| {name} | {m['n']} | {m['median']:.2f} | {m['p95']:.2f} | "
+                     f"{_pct(m['share_below_3'])} | {m['mean_d2']:.2f} | {near} |")
     seps = [("default", res.get("separation_study"))] + [
         (vn, var.get("separation_study")) for vn, var in res.get("variants", {}).items()]
     for label, sep in seps:

@@ -131,3 +131,16 @@ def match_by_time(laser_ns: ArrayLike, camera_ns: ArrayLike, max_dt_ns: int
     dts = cs[pick] - lt
     ok = np.abs(dts) <= max_dt_ns
     return [(int(i), int(order[pick[i]]), int(dts[i])) for i in np.flatnonzero(ok)]
+
+
+def beam_time_offset(xy: ArrayLike, start_angle: float, period_s: float) -> Array:
+    """Seconds from the scan stamp to the instant the pallet was measured (§5.4).
+
+    A scan's stamp is the time of its first beam (ROS/Foxglove convention, and the
+    simulator's); the mirror turns 2π per period, so the beam at bearing β fires
+    (β − start_angle)/2π · period later — at 1 m/s that is ~3 cm for a pallet straight
+    ahead of an S3000 (120 ms period). Identifications averaged over several scans are
+    only meaningful while stopped (thesis §3.3), where the offset does not matter.
+    """
+    p = np.asarray(xy, dtype=float).reshape(-1, 2)
+    return (np.arctan2(p[:, 1], p[:, 0]) - start_angle) / (2.0 * np.pi) * period_s

@@ -14,8 +14,17 @@ from services.fusion.projection import intrinsic_vector, laser_to_camera, projec
 FACE_HEIGHT_M = 0.144  # EPAL face height: sets the synthetic box height
 
 
-def true_pixel(cal: Calibration, xy: ArrayLike, z: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Exact projection of laser-frame scan-plane points (N, 2) → pixels (N, 2), depth (N,)."""
+def true_pixel(cal: Calibration, xy: ArrayLike, z: float | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Exact projection of laser-frame points (N, 2) at height z → pixels (N, 2), depth (N,).
+
+    z None: the face point a camera peak denotes under the default FusionConfig (the face
+    centre); z = 0: the scan-plane point.
+    """
+    if z is None:
+        from services.fusion.fuse import FusionConfig, reference_height
+
+        z = reference_height(cal, FusionConfig())
     xy = np.asarray(xy, dtype=float).reshape(-1, 2)
     pc = laser_to_camera(cal.laser_T_camera, np.column_stack([xy, np.full(len(xy), z)]))
     return project_camera_points(intrinsic_vector(cal.intrinsics), pc), pc[:, 2]
@@ -56,3 +65,23 @@ def camera_id(uv_true: ArrayLike, depth: float, cal: Calibration, cov: ArrayLike
     return CameraIdentification(bbox=bbox, peak=(float(peak[0]), float(peak[1])),
                                 covariance=C.tolist(), score=score, accepted=True,
                                 timestamp=Timestamp.from_ns(t_ns))
+
+
+def floor_point(cal: Calibration, uv: ArrayLike, z: float) -> np.ndarray | None:
+    """Laser-frame (x, y) where the camera ray through pixel uv meets the plane at height z
+    (laser frame), or None when the ray does not reach it ahead of the camera: where a
+    floor-standing object seen at uv must be (used to keep distractors physically apart)."""
+    import cv2
+
+    from forksight.geometry import rpy_to_matrix
+
+    intr = cal.intrinsics
+    pt = np.asarray(uv, dtype=float).reshape(1, 1, 2)
+    n = cv2.undistortPoints(pt, np.asarray(intr.K, dtype=float),
+                            np.asarray(intr.D, dtype=float)).reshape(2)
+    e = np.asarray(cal.laser_T_camera, dtype=float)
+    d = rpy_to_matrix(*e[3:6]) @ np.array([n[0], n[1], 1.0])  # ray in the laser frame
+    if abs(d[2]) < 1e-12:
+        return None
+    s = (z - e[2]) / d[2]
+    return None if s <= 0 else (e[:3] + s * d)[:2]

@@ -105,3 +105,31 @@ def test_wrong_covariance_fails_nees():
     err = np.array([project_params(v) for v in s]) - proj.uv[0]
     ok, _, _ = nees_consistent(err, np.broadcast_to(0.5 * proj.cov[0], (400, 2, 2)))
     assert not ok
+
+
+def test_face_centre_reference_matches_the_renderer_truth():
+    """The camera module corrects its peak to the face centre (half the profile height above
+    the floor); fuse() projects the laser point at that height, which must land on the
+    renderer's face_center_px — and the scan-plane point must not (it is ~1.2 cm lower)."""
+    from calibration.file import default_calibration
+    from forksight.geometry import Pose2
+    from forksight.sim.camera import pallet_truth
+    from forksight.sim.rig import Rig
+    from forksight.sim.scene import PalletInstance
+    from services.fusion.fuse import FusionConfig, reference_height
+    from services.fusion.synthetic import true_pixel
+
+    cal = default_calibration()
+    rig = Rig()
+    vehicle = Pose2(0.0, 0.0, 0.0)
+    wtl = rig.world_T_laser(vehicle).to_pose2()
+    for x, y, th in ((2.0, 0.2, 0.1), (3.5, -0.4, -0.2), (5.0, 0.1, 0.0)):
+        p = PalletInstance("p", wtl.compose(Pose2(x, y, th)))
+        t = pallet_truth(p, rig.world_T_camera(vehicle), rig.intrinsics,
+                         scan_height=float(rig.world_T_laser(vehicle).t[2]))
+        z = reference_height(cal, FusionConfig())
+        got = true_pixel(cal, [[x, y]], z)[0][0]
+        assert np.hypot(*(got - np.array(t.face_center_px))) < 0.05
+        scan = true_pixel(cal, [[x, y]], 0.0)[0][0]
+        assert np.hypot(*(scan - np.array(t.scanplane_center_px))) < 0.05
+        assert abs(scan[1] - got[1]) > 1360 * 0.010 / x  # > 1 cm apart at the pallet

@@ -38,8 +38,11 @@ def test_statistical_campaign_small(tmp_path):
     assert st["laser_false_positives"] >= 30  # every scene carries a laser-fooling object
     assert "ASSUMED" in st["what"] and res["pools"]["source"] == "assumed"
     assert 0.0 <= res["confirmed_ratio"] <= 1.0
-    assert res["variants"]["size_gate"]["statistical"]["scenes"] == 30
-    assert res["variants"]["depth_gate"]["config"]["max_depth_ambiguity_m"] == 1.0
+    assert res["variants"]["size_gate_only"]["statistical"]["scenes"] == 30
+    assert res["variants"]["size_gate_only"]["config"]["max_depth_ambiguity_m"] is None
+    assert res["variants"]["depth_gate_only"]["config"]["max_depth_ambiguity_m"] == 1.0
+    thesis = res["variants"]["thesis"]["config"]
+    assert thesis["size_gate"] is None and thesis["max_depth_ambiguity_m"] is None
     assert set(res["separation_study"]["confirmed_share"]) >= {"0.1", "1.2"}
 
 

@@ -5,7 +5,14 @@ import pytest
 
 from forksight.geometry import Pose2, wrap_angle
 from forksight.uncertainty import nees_consistent, numerical_jacobian
-from services.fusion.sync import Motion, arc_motion, compensate, laser_motion, match_by_time
+from services.fusion.sync import (
+    Motion,
+    arc_motion,
+    beam_time_offset,
+    compensate,
+    laser_motion,
+    match_by_time,
+)
 
 VL = Pose2(0.05, 0.01, 0.02)
 
@@ -86,7 +93,43 @@ def test_compensation_agrees_with_the_simulator_camera_at_image_time():
     ref = project_camera_points(intrinsic_vector(cal.intrinsics), pc)[0]
     comp = compensate(rel, np.eye(3) * 1e-6, cal.vehicle_T_laser_pose,
                       Motion(1.0, 0.2, np.zeros((3, 3))), 0.08)
-    got = true_pixel(cal, [comp.pose[:2]])[0][0]
-    naive = true_pixel(cal, [rel[:2]])[0][0]
+    got = true_pixel(cal, [comp.pose[:2]], z=0.0)[0][0]  # scan-plane point, as `ref`
+    naive = true_pixel(cal, [rel[:2]], z=0.0)[0][0]
     assert np.hypot(*(got - ref)) < 0.01
     assert np.hypot(*(naive - ref)) > 3.0
+
+
+def test_pallet_is_measured_at_its_beam_time_not_the_scan_stamp():
+    """Moving at 1 m/s: the real laser identifier on a simulated scan sees the pallet where
+    it was when its own beams fired (stamp + bearing share of the period), ~3 cm from where
+    it was at the stamp (first beam). fuse() compensates from that instant."""
+    from calibration.file import default_calibration
+    from forksight.sim.capture import capture, ground_truth
+    from forksight.sim.scenarios import random_scenario
+    from services.laser.identifier import identify
+
+    cal = default_calibration()
+    found = 0
+    for seed in range(4):
+        scn = random_scenario(seed, n_pallets=1, velocity=(1.0, 0.2), distractors=False,
+                              warehouse=False, distance=(2.0, 3.5), yaw_deg=(-10, 10))
+        cap = capture(scn, n_scans=1, image=False)
+        p = ground_truth(scn, cap)["pallets"][0]["laser"]
+        truth = np.array([p["x"], p["y"], p["theta"]])
+        ids = identify(cap.scans, "epal")
+        if not ids:
+            continue
+        found += 1
+        m = scn.laser_model
+        tb = beam_time_offset([truth[:2]], m.start_angle, m.period_s)[0]
+        assert 0.02 < tb < 0.04  # straight ahead: about a quarter of the 120 ms period
+        L, _ = laser_motion(cal.vehicle_T_laser_pose, 1.0, 0.2, tb)
+        at_beam = L.compose(Pose2.from_array(truth)).as_array()
+        assert np.hypot(*(ids[0].pose[:2] - truth[:2])) > 0.02
+        assert np.hypot(*(ids[0].pose[:2] - at_beam[:2])) < 0.012
+    assert found >= 3
+
+
+def test_beam_time_offset_follows_the_bearing():
+    m = beam_time_offset([[1.0, 0.0], [0.0, 1.0], [1.0, -1.0]], -np.pi / 2, 0.1)
+    assert np.allclose(m, [0.025, 0.05, 0.0125])
