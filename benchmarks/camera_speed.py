@@ -5,6 +5,8 @@
 Times the full pipeline (pyramid, scores, NMS, score-map fusion, covariance, rejection,
 correction) on 1024×768 simulated frames and on their 1024×250 floor-band ROI, and
 ``cv2.HOGDescriptor.detectMultiScale`` with the default people SVM on the same frames.
+Wall-clock medians (``time_pipelines``) and, in a second pass, CPU-time medians
+(time.process_time, less sensitive to other jobs on a shared machine).
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
+import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -19,8 +23,26 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import cv2  # noqa: E402
 
 from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config  # noqa: E402
-from services.camera.evaluate import EvalConfig, _render, time_pipelines  # noqa: E402
-from services.camera.identifier import CameraIdentifier  # noqa: E402
+from services.camera.evaluate import (  # noqa: E402
+    EvalConfig,
+    _render,
+    opencv_people_hog,
+    time_pipelines,
+)
+from services.camera.identifier import CameraIdentifier, DetectorConfig  # noqa: E402
+
+
+def cpu_times(idf: CameraIdentifier, frames: list, roi: tuple[int, int]) -> dict[str, float]:
+    """CPU-time (process_time) medians, ms: full frame, ROI, OpenCV people HOG."""
+    roi_idf = CameraIdentifier(idf.filt, DetectorConfig(**{**idf.config.to_dict(), "roi": roi}))
+    runs = {"full": idf.identify, "roi": roi_idf.identify, "opencv_hog_full": opencv_people_hog()}
+    ts: dict[str, list[float]] = {k: [] for k in runs}
+    for img in frames:
+        for k, fn in runs.items():
+            t = time.process_time()
+            fn(img)
+            ts[k].append(1e3 * (time.process_time() - t))
+    return {f"cpu_ms_{k}_median": statistics.median(v) for k, v in ts.items()}
 
 
 def main() -> None:
@@ -34,7 +56,11 @@ def main() -> None:
     frames = [_render(a.seed + i, False, cfg.distance, cfg.yaw_deg)[0] for i in range(a.frames)]
     _, det = load_camera_config(DEFAULT_CAMERA_YAML)  # the deployed detector settings
     det.roi = None
-    res = time_pipelines(CameraIdentifier.load(None, det), frames, cfg.roi)
+    idf = CameraIdentifier.load(None, det)
+    res = time_pipelines(idf, frames, cfg.roi)
+    res.update(cpu_times(idf, frames, cfg.roi))
+    res["cpu_ratio_full_vs_opencv_hog"] = (res["cpu_ms_full_median"]
+                                           / res["cpu_ms_opencv_hog_full_median"])
     res["ratio_full_vs_opencv_hog"] = res["ms_full_median"] / res["ms_opencv_hog_full_median"]
     res["load_average_1min"] = os.getloadavg()[0]
     print("| pipeline | median ms | p90 ms |\n|---|---|---|")
@@ -42,6 +68,8 @@ def main() -> None:
     print(f"| ours, 1024×250 ROI | {res['ms_roi_median']:.1f} | {res['ms_roi_p90']:.1f} |")
     print(f"| OpenCV HOG people, 1024×768 | {res['ms_opencv_hog_full_median']:.1f} | "
           f"{res['ms_opencv_hog_full_p90']:.1f} |")
+    print(f"CPU ms: ours {res['cpu_ms_full_median']:.1f} full, {res['cpu_ms_roi_median']:.1f} ROI,"
+          f" OpenCV {res['cpu_ms_opencv_hog_full_median']:.1f}")
     print(f"ratio ours/OpenCV: {res['ratio_full_vs_opencv_hog']:.2f} "
           f"(1-min load average {res['load_average_1min']:.1f})")
     if a.json:

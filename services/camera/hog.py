@@ -7,6 +7,7 @@ no per-window or per-cell Python loops, so one 1024×768 pyramid costs tens of m
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
@@ -25,7 +26,7 @@ def _cell_index(h: int, w: int, cell: int) -> np.ndarray:
         wc = w // cell
         rows = (np.arange(h) // cell)[:, None] * wc
         cols = (np.arange(w) // cell)[None, :]
-        idx = ((rows + cols) * (N_SIGNED + 1)).astype(np.int32).ravel()
+        idx = ((rows + cols) * (N_SIGNED + 1)).astype(np.intp).ravel()
         if len(_CELL_INDEX_CACHE) > 256:
             _CELL_INDEX_CACHE.clear()
         _CELL_INDEX_CACHE[key] = idx
@@ -43,18 +44,39 @@ def cell_histograms(gray: np.ndarray, cell: int = 8) -> np.ndarray:
     mag, ang = cv2.cartToPolar(dx, dy)  # ang in [0, 2π)
     b = ang.reshape(-1)
     b *= np.float32(N_SIGNED / (2 * np.pi))
-    b0 = b.astype(np.int32)  # floor (b ≥ 0); b0 + 1 may be 18 → folded onto bin 0 below
+    # ONE np.bincount over both soft-binning halves, in intp/float64 buffers filled in place
+    # (bincount would otherwise cast the index and float32 weights to new copies).
+    # The products stay float32, as before; only the float64 bin sums are grouped
+    # differently, far below the float32 rounding of the result.
+    npx = b.size
+    idx = np.empty(2 * npx, np.intp)
+    b0 = idx[:npx]
+    np.copyto(b0, b, casting="unsafe")  # floor (b ≥ 0); b0 + 1 may be 18 → folded onto bin 0
     frac = b - b0.astype(np.float32)
     m = mag.reshape(-1)
-    w1 = frac * m
-    base = _cell_index(h, w, cell) + b0
+    w1 = np.multiply(frac, m, out=frac)
+    wts = np.empty(2 * npx, np.float64)
+    wts[:npx] = np.subtract(m, w1, out=m)  # float32 products, then widened (unbuffered cast)
+    wts[npx:] = w1
+    b0 += _cell_index(h, w, cell)
+    np.add(b0, 1, out=idx[npx:])
     nb = N_SIGNED + 1
     n = (h // cell) * (w // cell) * nb
-    hist = np.bincount(base, weights=m - w1, minlength=n)
-    hist[1:] += np.bincount(base, weights=w1, minlength=n)[:-1]
+    hist = np.bincount(idx, weights=wts, minlength=n + 1)[:n]
     hist = hist.reshape(h // cell, w // cell, nb)
     hist[:, :, 0] += hist[:, :, N_SIGNED]
     return hist[:, :, :N_SIGNED].astype(np.float32)
+
+
+def _normalisers(hist: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Unsigned sums (Hc, Wc, 9) and the four 1/‖block‖ maps of every interior cell."""
+    unsigned = hist[:, :, :9] + hist[:, :, 9:]
+    energy = np.einsum("ijk,ijk->ij", unsigned, unsigned)
+    # Energy of each 2×2 block whose top-left cell is (i, j).
+    blk = energy[:-1, :-1] + energy[1:, :-1] + energy[:-1, 1:] + energy[1:, 1:]
+    inv = (1.0 / np.sqrt(blk + 1e-4)).astype(np.float32)
+    # For interior cell (i, j) the four blocks have top-left (i-1|i, j-1|j).
+    return unsigned, [inv[:-1, :-1], inv[:-1, 1:], inv[1:, :-1], inv[1:, 1:]]
 
 
 def felzenszwalb_features(hist: np.ndarray) -> np.ndarray:
@@ -67,13 +89,7 @@ def felzenszwalb_features(hist: np.ndarray) -> np.ndarray:
     hc, wc, _ = hist.shape
     if hc < 3 or wc < 3:
         return np.zeros((max(hc - 2, 0), max(wc - 2, 0), N_FEAT), np.float32)
-    unsigned = hist[:, :, :9] + hist[:, :, 9:]
-    energy = np.einsum("ijk,ijk->ij", unsigned, unsigned)
-    # Energy of each 2×2 block whose top-left cell is (i, j).
-    blk = energy[:-1, :-1] + energy[1:, :-1] + energy[:-1, 1:] + energy[1:, 1:]
-    inv = (1.0 / np.sqrt(blk + 1e-4)).astype(np.float32)
-    # For interior cell (i, j) the four blocks have top-left (i-1|i, j-1|j).
-    norms = [inv[:-1, :-1], inv[:-1, 1:], inv[1:, :-1], inv[1:, 1:]]
+    unsigned, norms = _normalisers(hist)
     hs = np.ascontiguousarray(hist[1:-1, 1:-1])
     hu = np.ascontiguousarray(unsigned[1:-1, 1:-1])
     out = np.empty((hc - 2, wc - 2, N_FEAT), np.float32)
@@ -93,6 +109,40 @@ def felzenszwalb_features(hist: np.ndarray) -> np.ndarray:
         out[:, :, 27 + k] = (ts.reshape(-1, N_SIGNED) @ ones).reshape(ts.shape[:2])  # BLAS
     out[:, :, :18] = sig * np.float32(0.5)
     out[:, :, 18:27] = uns * np.float32(0.5)
+    return out
+
+
+def felzenszwalb_planes(hist: np.ndarray) -> np.ndarray:
+    """``felzenszwalb_features`` channel-first: (Hc, Wc, 18) histograms → (31, Hc-2, Wc-2).
+
+    Detection hot path: channel-first planes make the per-normaliser products contiguous
+    (an (H, W, 1) broadcast runs numpy's inner loop over only 18 channels) and are already
+    the (31, h·w) operand of the filter product (no transposed copy). Every value is the
+    same float32 operation in the same order as ``felzenszwalb_features`` (the texture sums
+    are the same BLAS call on a (cells, 18) copy), so the features are bit-identical (tested).
+    """
+    hc, wc, _ = hist.shape
+    ho, wo = max(hc - 2, 0), max(wc - 2, 0)
+    if ho == 0 or wo == 0:
+        return np.zeros((N_FEAT, ho, wo), np.float32)
+    out = np.empty((N_FEAT, ho, wo), np.float32)  # all 31 channels are written below
+    unsigned, norms = _normalisers(hist)
+    hsu = np.empty((27, ho, wo), np.float32)
+    hsu[:N_SIGNED] = hist[1:-1, 1:-1].transpose(2, 0, 1)
+    hsu[N_SIGNED:] = unsigned[1:-1, 1:-1].transpose(2, 0, 1)
+    acc = np.zeros_like(hsu)
+    t = np.empty_like(hsu)
+    ts = np.empty((ho * wo, N_SIGNED), np.float32)
+    ones = np.full(N_SIGNED, 0.2357, np.float32)
+    for k, nk in enumerate(norms):
+        np.multiply(hsu, np.ascontiguousarray(nk), out=t)
+        np.minimum(t, np.float32(0.2), out=t)
+        acc += t
+        # Texture sum: the same BLAS call on the same (cells, 18) row-major operand as
+        # felzenszwalb_features, so the reduction order (and every bit) is identical.
+        np.copyto(ts, t[:N_SIGNED].reshape(N_SIGNED, -1).T)
+        out[27 + k] = (ts @ ones).reshape(ho, wo)
+    np.multiply(acc, np.float32(0.5), out=out[:27])
     return out
 
 
@@ -153,6 +203,25 @@ def _resize_channels(parts: list[np.ndarray], w: int, h: int, gain: float) -> np
     return out
 
 
+def _pyramid_histograms(
+    gray: np.ndarray, scales: list[float], cell: int, per_octave: int, fast: bool
+) -> Iterator[tuple[float, np.ndarray, bool]]:
+    """(scale, cell histograms, exact) for every level — see ``feature_pyramid``."""
+    parts: list[np.ndarray] | None = None
+    s_oct = 1.0
+    for k, s in enumerate(scales):
+        if not fast or k % per_octave == 0 or parts is None:
+            img = gray if abs(s - 1.0) < 1e-9 else _resize(gray, s)
+            hist = cell_histograms(img, cell)
+            parts, s_oct = _split4(hist), s
+            yield s, hist, True
+        else:
+            r = s / s_oct
+            hh = int(gray.shape[0] * s) // cell
+            ww = int(gray.shape[1] * s) // cell
+            yield s, _resize_channels(parts, ww, hh, 1.0 / r**2), False
+
+
 def feature_pyramid(
     gray: np.ndarray, scales: list[float], cell: int = 8, per_octave: int = 10, fast: bool = True
 ) -> list[Level]:
@@ -164,22 +233,18 @@ def feature_pyramid(
     the pixel-count ratio 1/r². Block normalisation removes any remaining power-law
     magnitude factor. This cuts the pixels processed from ~3.9× to ~1.33× the image.
     """
-    levels = []
-    parts: list[np.ndarray] | None = None
-    s_oct = 1.0
-    for k, s in enumerate(scales):
-        if not fast or k % per_octave == 0 or parts is None:
-            img = gray if abs(s - 1.0) < 1e-9 else _resize(gray, s)
-            hist = cell_histograms(img, cell)
-            parts, s_oct = _split4(hist), s
-            levels.append(Level(s, felzenszwalb_features(hist), True))
-        else:
-            r = s / s_oct
-            hh = int(gray.shape[0] * s) // cell
-            ww = int(gray.shape[1] * s) // cell
-            hist = _resize_channels(parts, ww, hh, 1.0 / r**2)
-            levels.append(Level(s, felzenszwalb_features(hist), False))
-    return levels
+    return [Level(s, felzenszwalb_features(hist), exact)
+            for s, hist, exact in _pyramid_histograms(gray, scales, cell, per_octave, fast)]
+
+
+def plane_pyramid(
+    gray: np.ndarray, scales: list[float], cell: int = 8, per_octave: int = 10,
+    fast: bool = True,
+) -> list[np.ndarray]:
+    """``feature_pyramid`` as channel-first planes (``felzenszwalb_planes``), the layout the
+    dense filter product consumes directly (detection hot path)."""
+    return [felzenszwalb_planes(hist)
+            for _, hist, _ in _pyramid_histograms(gray, scales, cell, per_octave, fast)]
 
 
 def denoise_low_light(gray: np.ndarray, mean_below: float | None, sigma: float) -> np.ndarray:

@@ -18,12 +18,12 @@ from forksight.messages import CameraIdentification
 from services.camera.correction import PeakCorrection
 from services.camera.hog import (
     denoise_low_light,
-    feature_pyramid,
     mirror_features,
+    plane_pyramid,
     pyramid_scales,
     to_gray,
 )
-from services.camera.model import RootFilter, score_map_max
+from services.camera.model import RootFilter, score_planes_max
 from services.camera.scoremap import (
     Detection,
     check_detection,
@@ -151,16 +151,15 @@ class CameraIdentifier:
         fh, fw = self.filt.shape
         scales = pyramid_scales(gray.shape[:2], cfg.min_scale, cfg.image_scale, cfg.per_octave,
                                 (fh, fw), self.filt.cell)
-        levels = feature_pyramid(gray, scales, self.filt.cell, cfg.per_octave)
-        py, px = self.pad
         # Zero-feature padding (Felzenszwalb pads the pyramid too): every object centre
         # inside the image gets a score, so a box near the border is not fused with
-        # made-up values; zero HOG features = a flat, gradient-free surround.
+        # made-up values; zero HOG features = a flat, gradient-free surround. The padding is
+        # implicit in score_planes_max (no per-level np.pad / transpose copies).
+        planes = plane_pyramid(gray, scales, self.filt.cell, cfg.per_octave)
         ws = [self.filt.weights]
         if self.filt.meta.get("mirror_pair"):  # the mirrored twin of the root filter
             ws.append(mirror_features(self.filt.weights))
-        maps = [score_map_max(np.pad(lv.features, ((py, py), (px, px), (0, 0))), ws,
-                              self.filt.bias) for lv in levels]
+        maps = [score_planes_max(p, ws, self.filt.bias, self.pad) for p in planes]
         return scales, maps
 
     @property

@@ -111,6 +111,36 @@ def score_map_max(features: np.ndarray, weights: list[np.ndarray], bias: float =
     return out + np.float32(bias)
 
 
+def score_planes_max(planes: np.ndarray, weights: list[np.ndarray], bias: float = 0.0,
+                     pad: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """``score_map_max`` of the features zero-padded by ``pad`` = (rows, cols), for
+    channel-first features (31, h, w) (``hog.felzenszwalb_planes``).
+
+    Same numbers, less work: the tap planes of the zero border are exactly 0, so the BLAS
+    product is run only on the real cells, one feature row at a time straight into the
+    zeroed padded tap-plane buffer (each output element is the same K = 31 dot product, so
+    the values are bit-identical to the product over the padded map), and no padded or
+    transposed feature copy is made.
+    """
+    d, h0, w0 = planes.shape
+    py, px = pad
+    h, w = h0 + 2 * py, w0 + 2 * px
+    fh, fw, _ = weights[0].shape
+    oh, ow = h - fh + 1, w - fw + 1
+    if oh <= 0 or ow <= 0:
+        return np.zeros((max(oh, 0), max(ow, 0)), np.float32)
+    k = fh * fw
+    taps = np.concatenate([np.asarray(wk, np.float32).reshape(k, d) for wk in weights])
+    g = np.zeros((taps.shape[0], h, w), np.float32)
+    for r in range(h0):
+        np.matmul(taps, planes[:, r, :], out=g[:, py + r, px:px + w0])
+    g = g.reshape(taps.shape[0], h * w)
+    out = _sum_shifted(g[:k], h, w, fh, fw)
+    for c in range(1, len(weights)):
+        out = np.maximum(out, _sum_shifted(g[c * k:(c + 1) * k], h, w, fh, fw))
+    return out + np.float32(bias)
+
+
 def window_features(features: np.ndarray, y: int, x: int, fh: int, fw: int) -> np.ndarray:
     """The flattened filter-sized feature window at cell (y, x) (training samples)."""
     return features[y:y + fh, x:x + fw].reshape(-1)
