@@ -39,6 +39,7 @@ from .preprocess import prepare
 MOVEMENTS = ("frontal", "transversal", "diagonal")
 ORIENTATIONS_DEG = (-30.0, -15.0, 0.0, 15.0, 30.0)
 SCAN_COUNTS = (1, 3, 5)
+PART_STREAM = 1_000_000  # stream key of the non-grid parts (configurations use 0..269)
 
 
 @dataclass(frozen=True)
@@ -353,7 +354,6 @@ def run_campaign(cc: CampaignConfig, seed: int = 0, lcfg: LaserConfig | None = N
                  progress: Callable[[str, int, int], None] | None = None) -> dict:
     lcfg = lcfg or LaserConfig()
     sim = Simulator(cc)
-    rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     c0 = time.process_time()
     configs = [(mv, i, o, n) for mv in MOVEMENTS for i in range(cc.positions)
@@ -366,7 +366,10 @@ def run_campaign(cc: CampaignConfig, seed: int = 0, lcfg: LaserConfig | None = N
     for j, (mv, i, o, n) in enumerate(configs):
         x, y = laser_positions(mv, cc.positions, cc.step)[i]
         lp = Pose2(x, y, math.radians(o))
-        c, ids = run_configuration(sim, lcfg, lp, n, rng, timings[n])
+        # one random stream per configuration and per part: a change that makes one
+        # request differ does not re-draw every later scene (paired before/after runs)
+        c, ids = run_configuration(sim, lcfg, lp, n, np.random.default_rng([seed, j]),
+                                   timings[n])
         totals[n].add(c)
         per_move[(mv, n)].add(c)
         for d in ids:
@@ -382,16 +385,16 @@ def run_campaign(cc: CampaignConfig, seed: int = 0, lcfg: LaserConfig | None = N
     campaign_nees = nees_summary(E, C, S)
     if progress:
         progress("repeatability", 0, 1)
-    rep = repeatability(sim, lcfg, rng)
+    rep = repeatability(sim, lcfg, np.random.default_rng([seed, PART_STREAM, 1]))
     if progress:
         progress("nees", 0, 1)
-    nt = nees_test(sim, lcfg, rng)
+    nt = nees_test(sim, lcfg, np.random.default_rng([seed, PART_STREAM, 2]))
     if progress:
         progress("negatives", 0, 1)
-    neg = run_negatives(sim, lcfg, seed, rng)
+    neg = run_negatives(sim, lcfg, seed, np.random.default_rng([seed, PART_STREAM, 3]))
     if progress:
         progress("random scenes", 0, 1)
-    rnd = run_random_scenes(sim, lcfg, seed, rng)
+    rnd = run_random_scenes(sim, lcfg, seed, np.random.default_rng([seed, PART_STREAM, 4]))
     tm = {str(n): timing_stats(v) for n, v in timings.items()}
     result = {
         "seed": seed, "campaign": asdict(cc), "laser_config": asdict(lcfg),
