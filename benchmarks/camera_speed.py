@@ -45,6 +45,19 @@ def cpu_times(idf: CameraIdentifier, frames: list, roi: tuple[int, int]) -> dict
     return {f"cpu_ms_{k}_median": statistics.median(v) for k, v in ts.items()}
 
 
+def bench_frames(seed: int, n: int) -> list:
+    """The benchmark's frames: pallet scenes drawn like the evaluation's, seeds seed … seed+n−1."""
+    cfg = EvalConfig()
+    return [_render(seed + i, False, cfg.distance, cfg.yaw_deg)[0] for i in range(n)]
+
+
+def deployed_detector() -> DetectorConfig:
+    """The deployed detector settings (camera.yaml), full frame."""
+    _, det = load_camera_config(DEFAULT_CAMERA_YAML)
+    det.roi = None
+    return det
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=30)
@@ -52,13 +65,11 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     cv2.setNumThreads(1)
-    cfg = EvalConfig()
-    frames = [_render(a.seed + i, False, cfg.distance, cfg.yaw_deg)[0] for i in range(a.frames)]
-    _, det = load_camera_config(DEFAULT_CAMERA_YAML)  # the deployed detector settings
-    det.roi = None
-    idf = CameraIdentifier.load(None, det)
-    res = time_pipelines(idf, frames, cfg.roi)
-    res.update(cpu_times(idf, frames, cfg.roi))
+    roi = EvalConfig().roi
+    frames = bench_frames(a.seed, a.frames)
+    idf = CameraIdentifier.load(None, deployed_detector())
+    res = time_pipelines(idf, frames, roi)
+    res.update(cpu_times(idf, frames, roi))
     res["cpu_ratio_full_vs_opencv_hog"] = (res["cpu_ms_full_median"]
                                            / res["cpu_ms_opencv_hog_full_median"])
     res["ratio_full_vs_opencv_hog"] = res["ms_full_median"] / res["ms_opencv_hog_full_median"]

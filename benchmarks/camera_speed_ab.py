@@ -50,16 +50,18 @@ def main() -> None:
     a = ap.parse_args()
     import cv2
 
-    from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config
-    from services.camera.evaluate import EvalConfig, _render
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from camera_speed import bench_frames, deployed_detector
+
+    from services.camera.evaluate import EvalConfig
     from services.camera.identifier import CameraIdentifier, DetectorConfig
 
     cv2.setNumThreads(1)
     cfg = EvalConfig()
-    frames = [_render(a.seed + i, False, cfg.distance, cfg.yaw_deg)[0] for i in range(a.frames)]
+    frames = bench_frames(a.seed, a.frames)
     with tempfile.TemporaryDirectory() as d:
         old_id, old_cli = load_baseline(Path(a.baseline), Path(d))
-        _, det = load_camera_config(DEFAULT_CAMERA_YAML)
+        det = deployed_detector()
         _, odet = old_cli.load_camera_config(old_cli.DEFAULT_CAMERA_YAML)
         det.roi = odet.roi = None
         new = CameraIdentifier.load(None, det)
