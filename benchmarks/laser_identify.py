@@ -8,16 +8,23 @@ Reports wall-clock and process-CPU median / p99 per identification (the machine 
 shared: CPU time is the better estimate of the cost), and the ratio to the 40 ms period
 of a modern safety scanner (nanoScan3) and the 120 ms of the thesis's S3000. Scans are
 simulated beforehand; only `identify` is timed. ``--dump`` writes the answers (to compare
-two versions on identical inputs), ``--profile`` a cProfile of the timed loop.
+two versions on identical inputs), ``--profile`` a cProfile of the timed loop. ``--ab DIR``
+times another checkout's ``services/laser`` (e.g. ``git archive HEAD | tar -x -C DIR``) on
+the same scans in the same process, alternating scan by scan: on a shared machine the CPU
+ratio of the two is far steadier than two runs a minute apart.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import json
 import math
 import os
+import sys
 import time
+from pathlib import Path
 
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
@@ -29,6 +36,19 @@ from forksight.profiles import pallet_profile  # noqa: E402
 from services.laser.config import LaserConfig  # noqa: E402
 from services.laser.identifier import identify  # noqa: E402
 from services.laser.qualify import CampaignConfig, Simulator, pallet_scene  # noqa: E402
+
+
+def load_other(root: str):
+    """``identify`` and ``LaserConfig`` of another checkout's services/laser, imported as
+    the package ``ab_laser`` (its modules import each other relatively; forksight is ours)."""
+    pkg = Path(root) / "services" / "laser"
+    spec = importlib.util.spec_from_file_location("ab_laser", pkg / "__init__.py",
+                                                  submodule_search_locations=[str(pkg)])
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["ab_laser"] = mod
+    spec.loader.exec_module(mod)
+    ident = importlib.import_module("ab_laser.identifier")
+    return ident.identify, importlib.import_module("ab_laser.config").LaserConfig
 
 
 def main() -> None:
@@ -43,6 +63,8 @@ def main() -> None:
                     help="cProfile the timed loop (timings then include its overhead)")
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="LaserConfig overrides for a before/after comparison")
+    ap.add_argument("--ab", default=None, metavar="DIR",
+                    help="also time DIR/services/laser (default config), interleaved")
     a = ap.parse_args()
     rng = np.random.default_rng(a.seed)
     sim = Simulator(CampaignConfig())
@@ -58,22 +80,38 @@ def main() -> None:
         scans.append(s)
         truths.append(t[0])
     assert scans[0][0].ranges.size == 761
+    other = None
+    if a.ab:
+        o_identify, o_config = load_other(a.ab)
+        o_cfg = o_config()
+        other = (o_identify, o_cfg)
     for s in scans[:10]:  # warm-up (imports, caches)
         identify(s, prof, cfg)
+        if other:
+            other[0](s, prof, other[1])
     wall, cpu, found, answers = [], [], 0, []
+    o_cpu, o_found = [], 0
     pr = None
     if a.profile:
         import cProfile
 
         pr = cProfile.Profile()
         pr.enable()
-    for s in scans:
+    for i, s in enumerate(scans):
+        if other and i % 2:  # the other version first on every second scan
+            c0 = time.process_time()
+            o_found += bool(other[0](s, prof, other[1]))
+            o_cpu.append(time.process_time() - c0)
         t0, c0 = time.perf_counter(), time.process_time()
         ids = identify(s, prof, cfg)
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         found += bool(ids)
         answers.append([[d.x, d.y, d.theta, d.covariance] for d in ids])
+        if other and not i % 2:
+            c0 = time.process_time()
+            o_found += bool(other[0](s, prof, other[1]))
+            o_cpu.append(time.process_time() - c0)
     if pr is not None:
         pr.disable()
         pr.dump_stats(a.profile)
@@ -88,6 +126,13 @@ def main() -> None:
                                    "p99_cpu": out["cpu_ms"]["p99"] / 40.0,
                                    "median_wall": out["wall_ms"]["median"] / 40.0}
     out["ratio_to_120ms_s3000"] = out["cpu_ms"]["median"] / 120.0
+    if other:
+        oc = np.array(o_cpu) * 1e3
+        om = float(np.median(oc))
+        out["ab"] = {"dir": a.ab, "identified": o_found,
+                     "cpu_ms": {"median": om, "p99": float(np.percentile(oc, 99))},
+                     "cpu_median_ratio_this_to_other": out["cpu_ms"]["median"] / om,
+                     "cpu_mean_ratio_this_to_other": float(c.mean() / oc.mean())}
     print(json.dumps(out, indent=1))
     if a.dump:
         with open(a.dump, "w") as fh:

@@ -80,6 +80,9 @@ class LaserConfig:
     max_in_free_space: int = 2  # returns inside the pallet's free space (openings)
     rear_shrink_fraction: float = 0.5  # of the wear tolerance: rear hits robust to wear
     min_rear_absent_through: int = 2  # such beams passing a rear row (none on it)
+    # with N ≥ 2 scans judged one by one: a beam that passed the row in *every* scan is
+    # not bearing noise at an edge, so one such beam suffices
+    min_rear_absent_through_multi: int = 1
     min_expected_grazing_deg: float = 20.0  # flatter hits smear (mixed pixels): not expected
     edge_beam_margin_deg: float = 0.15  # beams this close to a block corner may be blends
     max_sigma_xy: float = 0.015
@@ -88,6 +91,23 @@ class LaserConfig:
     max_refine_shift: float = 0.15  # LM must not wander this far from its candidate
     max_refine_turn_deg: float = 10.0
     seed: int = 0  # LMedS random pairs
+    # --- single-scan recall (issues #3/#6), see laser_method.md
+    # break-point split only if one line's χ² (n − 2 dof, at the points' σ) exceeds this
+    # quantile: a fixed "RMS > 2σ" kept a block's face and side together in single scans
+    split_noise_p: float = 0.90
+    # a segment may also lie this many σ of its own direction (σ⊥ √(12/N) / L) off the
+    # face line, but never more than segment_direction_max_deg (a side face is at 90°)
+    segment_direction_k: float = 3.5
+    segment_direction_max_deg: float = 60.0
+    # pre-match scan check of a candidate (candidates.no_pallet_fits): rejected when, for
+    # every pose within core_check_shift (m, x and y) and core_check_turn_deg of it, at
+    # least core_check_min_through returns lie beyond a block core (0 = off); the finest
+    # pose cells searched are core_check_step (m, lateral) × core_check_step_deg
+    core_check_min_through: int = 2
+    core_check_shift: float = 0.03
+    core_check_turn_deg: float = 6.0
+    core_check_step: float = 0.01
+    core_check_step_deg: float = 0.5
 
     def with_(self, **kw: object) -> LaserConfig:
         known = {f.name for f in fields(self)}

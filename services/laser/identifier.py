@@ -204,7 +204,9 @@ def rear_rows_absent(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     rear block in the model shrunk by ``rear_shrink_fraction`` of the wear tolerance and
     also in the model grown by it (so the hit is not at a wear-sensitive silhouette or
     occlusion boundary) are checked against the scan; a row is absent when at least
-    ``min_rear_absent_through`` of them pass beyond it and none returns from it. This is
+    ``min_rear_absent_through`` of them pass beyond it and none returns from it (with
+    N ≥ 2 scans: ``min_rear_absent_through_multi`` beams that passed in every scan, and
+    none that returned from it in any scan). This is
     what separates two block rows without a front row (a pallet whose last row is
     missing) from a pallet whose last row is merely hard to see: the real last row shows
     on the predicted beams (see laser_method.md for the numbers). ``var0``: the residual
@@ -231,17 +233,34 @@ def rear_rows_absent(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     nb = np.zeros(fin.size, dtype=bool)
     nb[1:-1] = fin[:-2] & fin[2:]
     robust &= fin | ~nb  # an isolated missing return is a dropout, not a see-through
+    pred = np.where(hit, h.rho, np.nan)
     with np.errstate(invalid="ignore"):
-        diff = np.where(fin, rho, np.inf) - np.where(hit, h.rho, np.nan)
+        diff = np.where(fin, rho, np.inf) - pred
         through = robust & (diff > tol)
         agree = robust & (np.abs(diff) <= tol)
+    per_scan = prep.scan_rho is not None and prep.scan_rho.shape[0] > 1
+    if per_scan:
+        # judge each scan on its own: at a range step the bearing noise moves a beam on and
+        # off a rear block from scan to scan, and the mean of a block return and the
+        # background then looks like a see-through. A row is there if any scan returned
+        # from it; a beam passes it only if every scan passed it.
+        R = prep.scan_rho[:, i0:i1]
+        sphi1 = float(bearing_sigma(cfg, 1))
+        var1 = residual_variance(h, np.full(phi.size, cfg.sigma_rho), np.full(phi.size, sphi1),
+                                 model) + np.where(np.isfinite(fpv), fpv, 0.0)
+        tol1 = cfg.outlier_sigma * np.sqrt(var1) + 0.02
+        with np.errstate(invalid="ignore"):
+            d1 = np.where(np.isfinite(R), R, np.inf) - pred
+            agree = robust & np.any(np.abs(d1) <= tol1, axis=0)
+            through = robust & np.all(d1 > tol1, axis=0) & (fin | ~nb)
+    need = cfg.min_rear_absent_through_multi if per_scan else cfg.min_rear_absent_through
     row = blk // ncol
     stats, absent = [], 0
     for r in range(1, model.n_blocks // ncol):
         on = row == r
         t, a = int((through & on).sum()), int((agree & on).sum())
         stats.append([int((robust & on).sum()), a, t])
-        absent += int(t >= cfg.min_rear_absent_through and a == 0)
+        absent += int(t >= need and a == 0)
     return absent, stats
 
 

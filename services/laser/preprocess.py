@@ -30,10 +30,13 @@ class PreparedScan:
     all_rho: np.ndarray  # (B,) averaged range of every beam, NaN = none / out of range
     increment: float
     n_scans: int
+    # (S, B) each scan's own ranges (NaN = none / out of range): the per-scan evidence a
+    # mean hides at a range step, where a beam returns from a block in some scans only
+    scan_rho: np.ndarray | None = None
 
 
-def average_ranges(scans: Sequence[LaserScan], cfg: LaserConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Mean range per beam over the scans that returned (thesis: mean of the ρ vectors)."""
+def valid_ranges(scans: Sequence[LaserScan], cfg: LaserConfig) -> np.ndarray:
+    """(S, B) ranges of each scan, NaN where there is no return inside the working range."""
     if not scans:
         raise InputError("no scan given")
     first = scans[0]
@@ -42,7 +45,18 @@ def average_ranges(scans: Sequence[LaserScan], cfg: LaserConfig) -> tuple[np.nda
                 or not np.isclose(s.end_angle, first.end_angle):
             raise InputError(f"scan {k} ({s.id}): beams differ from scan 1; cannot average")
     R = np.stack([np.asarray(s.ranges, dtype=float) for s in scans])
-    ok = np.isfinite(R) & (R > cfg.min_range) & (R <= cfg.max_range)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(R) & (R > cfg.min_range) & (R <= cfg.max_range)
+    return np.where(ok, R, np.nan)
+
+
+def average_ranges(scans: Sequence[LaserScan], cfg: LaserConfig,
+                   R: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Mean range per beam over the scans that returned (thesis: mean of the ρ vectors).
+    ``R``: the scans' ``valid_ranges`` if the caller has them."""
+    if R is None:
+        R = valid_ranges(scans, cfg)
+    ok = np.isfinite(R)
     cnt = ok.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(ok, R, 0.0).sum(axis=0) / cnt
@@ -57,7 +71,8 @@ def bearing_sigma(cfg: LaserConfig, n_scans: np.ndarray | float) -> np.ndarray:
 
 
 def prepare(scans: Sequence[LaserScan], cfg: LaserConfig) -> PreparedScan:
-    rho_all, cnt = average_ranges(scans, cfg)
+    per_scan = valid_ranges(scans, cfg)
+    rho_all, cnt = average_ranges(scans, cfg, per_scan)
     first = scans[0]
     phi_all = first.angles
     ok = np.isfinite(rho_all)
@@ -70,4 +85,4 @@ def prepare(scans: Sequence[LaserScan], cfg: LaserConfig) -> PreparedScan:
     cov = polar_to_cartesian_cov(rho, phi, s_rho, s_phi)  # eq. 3.4–3.8
     inc = (first.end_angle - first.start_angle) / max(first.ranges.size - 1, 1)
     return PreparedScan(rho, phi, pts, cov, s_rho, s_phi, np.nonzero(ok)[0], phi_all, rho_all,
-                        float(inc), len(scans))
+                        float(inc), len(scans), per_scan)

@@ -10,8 +10,10 @@ break position at once from cumulative sums (Tavernini's break-point feature).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
+from scipy.stats import chi2
 
 
 @dataclass
@@ -32,6 +34,24 @@ class Segment:
     @property
     def n(self) -> int:
         return int(self.members.size)
+
+
+@lru_cache(maxsize=8)
+def _chi2_table(p: float, size: int) -> np.ndarray:
+    """χ² quantile ``p`` for 0…size−1 degrees of freedom (0 → that of 1): scipy's ppf
+    costs ~0.1 ms a call, the split test asks once per depth for every piece."""
+    t = chi2.ppf(p, np.maximum(np.arange(size), 1))
+    t.setflags(write=False)
+    return t
+
+
+def chi2_quantile(p: float, dof: np.ndarray | int) -> np.ndarray:
+    """``chi2.ppf(p, max(dof, 1))`` from a cached table (exactly the same values)."""
+    d = np.maximum(np.asarray(dof, dtype=int), 1)
+    size = 1024
+    while int(d.max(initial=1)) >= size:
+        size *= 2
+    return _chi2_table(float(p), size)[d]
 
 
 def cluster_bounds(points: np.ndarray, threshold: float) -> np.ndarray:
@@ -168,7 +188,8 @@ def fit_cluster(pts: np.ndarray, idx: np.ndarray, rng: np.random.Generator, cfg,
     m = cfg.split_min_points
     if depth < cfg.split_max_depth and len(pts) >= 2 * m - 1:
         k, two, one = best_break(pts, m)
-        if k >= 0 and one > cfg.split_gain * two and one > len(pts) * (2.0 * floor) ** 2:
+        if k >= 0 and one > cfg.split_gain * two \
+                and one > float(chi2_quantile(cfg.split_noise_p, len(pts) - 2)) * floor**2:
             return fit_cluster(pts[: k + 1], idx[: k + 1], rng, cfg, floor, depth + 1) + \
                 fit_cluster(pts[k:], idx[k:], rng, cfg, floor, depth + 1)
     return [_segment(pts, idx, c, u, inl, scale)]
@@ -259,20 +280,32 @@ def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
         n, off, pid, gidx, pos = _layout(starts, stops)
         P = points[gidx]
         floor = np.bincount(pid, weights=sigma[gidx]) / n
-        _, _, inl, _ = batched_lmeds(P, pid, off, n, rng, cfg.lmeds_pairs, cfg.lmeds_inlier_k,
-                                     floor)
+        c1, u1, inl1, scale1 = batched_lmeds(P, pid, off, n, rng, cfg.lmeds_pairs,
+                                             cfg.lmeds_inlier_k, floor)
         # trim up to two outliers at each end (mixed pixels sit at edges)
-        o0, o1 = ~inl[off], ~inl[np.minimum(off + 1, off + n - 1)]
-        e0, e1 = ~inl[off + n - 1], ~inl[np.maximum(off + n - 2, off)]
+        o0, o1 = ~inl1[off], ~inl1[np.minimum(off + 1, off + n - 1)]
+        e0, e1 = ~inl1[off + n - 1], ~inl1[np.maximum(off + n - 2, off)]
+        trimmed = o0 | e0
         starts = starts + o0 + (o0 & o1)
         stops = stops - e0 - (e0 & e1)
         ok = stops - starts >= 2
+        same = (~trimmed)[ok]  # untouched pieces keep their fit; only trimmed ones refit
+        same_pts1 = (~trimmed & ok)[pid]
+        c1, u1, scale1 = c1[ok], u1[ok], scale1[ok]
         starts, stops = starts[ok], stops[ok]
         n, off, pid, gidx, pos = _layout(starts, stops)
         P = points[gidx]
         floor = np.bincount(pid, weights=sigma[gidx]) / n
-        c, u, inl, scale = batched_lmeds(P, pid, off, n, rng, cfg.lmeds_pairs,
-                                         cfg.lmeds_inlier_k, floor)
+        c, u, scale = c1, u1, scale1.copy()
+        inl = np.zeros(len(pid), dtype=bool)
+        inl[same[pid]] = inl1[same_pts1]
+        if not same.all():
+            t = np.nonzero(~same)[0]
+            nt, offt, pidt, gidxt, _ = _layout(starts[t], stops[t])
+            ct, ut, inlt, sct = batched_lmeds(points[gidxt], pidt, offt, nt, rng,
+                                              cfg.lmeds_pairs, cfg.lmeds_inlier_k, floor[t])
+            c[t], u[t], scale[t] = ct, ut, sct
+            inl[~same[pid]] = inlt
         split = np.zeros(len(n), dtype=bool)
         kbest = np.zeros(len(n), dtype=int)
         if depth < cfg.split_max_depth:
@@ -293,8 +326,12 @@ def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
             first = order[off]  # lowest cost per piece
             two = cost[first]
             kbest = pos[first]
+            # one line must fail to explain the points at their noise σ (χ², n − 2 dof,
+            # eq. 3.4 σ shrinking with the scans averaged): a fixed multiple of σ (RMS > 2σ)
+            # kept the face and side of an outer block as one segment in single scans
             split = np.isfinite(two) & (one > cfg.split_gain * two) & \
-                (one > n * (2.0 * floor) ** 2) & (n >= 2 * m - 1)
+                (one > chi2_quantile(cfg.split_noise_p, n - 2) * floor**2) & \
+                (n >= 2 * m - 1)
         out.extend(_segments_of(P, gidx, pid, off, n, c, u, inl, scale,
                                 np.nonzero(~split & (n >= 2))[0]))
         s, e, kb = starts[split], stops[split], kbest[split]

@@ -80,3 +80,18 @@ def test_pallet_with_pallet_behind_is_identified_at_its_front(rng=None) -> None:
         for d in acc:  # the front pallet, or the back one — never a row in between
             err = np.min(np.hypot(*(d.pose[:2] - truth[:, :2]).T))
             assert err < 0.05, (yaw, d.pose, truth)
+
+
+def test_direction_tolerance_widens_with_segment_noise_but_never_admits_a_side() -> None:
+    cfg = LaserConfig()
+    sa = _segs([-0.35, 0.0, 0.35], [0.095, 0.14, 0.095])
+    a = math.radians(45)  # an outer block's segment 45° off the face line
+    sa["U"][0] = [math.sin(a), math.cos(a)]
+    sa["dir_sigma"] = np.zeros(3)
+    assert len(find_triplets(sa, PROF, cfg)) == 0  # precise segment: 45° is real
+    # 6 points over 7 cm at 1.2 cm: σ = 0.012 √(12/6) / 0.07 ≈ 14°, tolerance 3.5 σ ≈ 49°
+    sa["dir_sigma"] = np.array([0.012 * math.sqrt(12 / 6) / 0.07, 0.0, 0.0])
+    assert len(find_triplets(sa, PROF, cfg)) == 1
+    sa["U"][0] = [1.0, 0.0]  # a side face (90°) with any noise
+    sa["dir_sigma"] = np.array([10.0, 0.0, 0.0])
+    assert len(find_triplets(sa, PROF, cfg)) == 0

@@ -89,3 +89,55 @@ def test_pallet_is_never_reported_at_its_second_row() -> None:
         scans, truth = laser_pose_scans(sc, Pose2(), (1, 3, 5)[i % 3], rng)
         for ident in identify(scans, PROFILE, cfg):
             assert math.hypot(ident.x - truth[0][0], ident.y - truth[0][1]) < 0.05
+
+
+def _rear_absent(prep, pose: np.ndarray) -> int:
+    from services.laser.identifier import rear_rows_absent
+    from services.laser.matching import cast_with_footprint
+    from services.laser.model import pallet_model
+
+    cfg = LaserConfig()
+    model = pallet_model(PROFILE, cfg.tolerance_scale)
+    h, fpv = cast_with_footprint(prep.all_phi, pose, model,
+                                 np.deg2rad(cfg.beam_divergence_deg) / 2, pose_jac=False)
+    return rear_rows_absent(prep, pose, model, cfg, 0, prep.all_phi.size, h, fpv)[0]
+
+
+def _mean(R: np.ndarray) -> np.ndarray:
+    n = np.isfinite(R).sum(axis=0)
+    return np.where(n > 0, np.where(np.isfinite(R), R, 0.0).sum(axis=0) / np.maximum(n, 1),
+                    np.nan)
+
+
+def test_rear_row_judged_per_scan_not_on_the_mean_of_a_flickering_beam() -> None:
+    """At a rear block's edge the bearing noise puts a beam on the block in some scans and
+    past it in others; their mean lies far behind the block and looked like a see-through
+    (the 5-scan misses of the campaign). Each scan is judged on its own: a row that
+    returned in any scan is there, and only beams that passed it in every scan count."""
+    from dataclasses import replace
+
+    from services.laser.matching import ray_cast_model
+    from services.laser.model import pallet_model
+
+    face = Pose2(2.6, 0.4, 0.35)  # oblique: the rear rows show through the openings
+    sc = Scene()
+    sc.add_pallet(PalletInstance("p", face, worn=0.0), np.random.default_rng(1))
+    scans, truth = laser_pose_scans(sc, Pose2(), 5, np.random.default_rng(2))
+    cfg = LaserConfig()
+    prep = prepare(scans, cfg)
+    pose = truth[0]
+    assert prep.scan_rho is not None and prep.scan_rho.shape == (5, prep.all_phi.size)
+    assert _rear_absent(prep, pose) == 0
+    model = pallet_model(PROFILE, cfg.tolerance_scale)
+    h = ray_cast_model(prep.all_phi, pose, model, pose_jac=False)
+    rear = np.isfinite(h.rho) & (model.block[np.maximum(h.edge, 0)] >= model.n_columns)
+    assert rear.sum() >= 4
+    flicker = prep.scan_rho.copy()
+    flicker[:2, rear] += 3.0  # two of five scans step past every rear-row beam
+    p2 = replace(prep, scan_rho=flicker, all_rho=_mean(flicker))
+    assert _rear_absent(p2, pose) == 0  # per scan: the rows returned, they are there
+    assert _rear_absent(replace(p2, scan_rho=None), pose) >= 1  # the mean alone: "absent"
+    gone = prep.scan_rho.copy()
+    gone[:, rear] += 3.0  # every scan passes: the rows really are absent
+    p3 = replace(prep, scan_rho=gone, all_rho=_mean(gone))
+    assert _rear_absent(p3, pose) >= 1

@@ -58,3 +58,42 @@ def test_straight_noisy_cluster_is_not_split() -> None:
     segs = segment_scan(pts, np.full(30, 0.01), 0.114, LaserConfig(), rng)
     assert len(segs) == 1
     assert segs[0].n >= 27
+
+
+def _outer_block_1scan(seed: int) -> np.ndarray:
+    """An outer face block (10 cm, 8 beams at 3 m) and 4 beams on its side, one scan (1 cm)."""
+    rng = np.random.default_rng(seed)
+    front = np.stack([np.full(8, 3.0), np.linspace(-0.05, 0.05, 8)], axis=1)
+    side = np.stack([np.linspace(3.0, 3.12, 5)[1:], np.full(4, 0.05)], axis=1)
+    return np.vstack([front, side]) + rng.normal(0, 0.01, (12, 2))
+
+
+def test_single_scan_face_and_side_split_while_straight_faces_stay_whole() -> None:
+    # the split's noise guard is a χ² test at the points' σ: a fixed "RMS > 2σ" guard (the
+    # χ² quantile 1 − 1e-7 for 12 points) kept face and side together in most single scans
+    sigma = np.full(12, 0.01)
+
+    def splits(cfg: LaserConfig, make) -> int:
+        return sum(len(segment_scan(make(s), sigma, 0.114, cfg, np.random.default_rng(s))) >= 2
+                   for s in range(100))
+
+    def straight(s: int) -> np.ndarray:
+        line = np.stack([np.full(12, 3.0), np.linspace(-0.07, 0.07, 12)], axis=1)
+        return line + np.random.default_rng(s).normal(0, 0.01, (12, 2))
+
+    cfg = LaserConfig()
+    strict = cfg.with_(split_noise_p=1 - 1e-7)
+    assert splits(cfg, _outer_block_1scan) >= 65
+    assert splits(strict, _outer_block_1scan) <= 30
+    assert splits(cfg, straight) <= 2
+
+
+def test_chi2_table_gives_scipys_quantiles_for_any_dof() -> None:
+    from scipy.stats import chi2
+
+    from services.laser.segments import chi2_quantile
+
+    dof = np.array([-3, 0, 1, 2, 7, 500, 1023, 1024, 5000])
+    for p in (0.5, 0.9, 0.999):
+        assert np.array_equal(chi2_quantile(p, dof), chi2.ppf(p, np.maximum(dof, 1)))
+    assert float(chi2_quantile(0.9, 10)) == chi2.ppf(0.9, 10)
