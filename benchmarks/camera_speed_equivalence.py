@@ -40,13 +40,18 @@ def render(seed: int) -> tuple[np.ndarray, dict[str, Any]]:
     return img, cond
 
 
-def identifiers() -> dict[str, Any]:
+def identifiers(model: str | None = None, overrides: dict[str, Any] | None = None
+                ) -> dict[str, Any]:
+    """The deployed detector (camera.yaml), or a pinned ``model`` with detector
+    ``overrides`` (the golden recording's model and settings: the check is about the
+    pipeline code, a retrained model legitimately changes the outputs)."""
     from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config
     from services.camera.evaluate import EvalConfig
     from services.camera.identifier import CameraIdentifier, DetectorConfig
 
     _, det = load_camera_config(DEFAULT_CAMERA_YAML)
-    full = CameraIdentifier.load(None, det)
+    det = DetectorConfig(**{**det.to_dict(), **(overrides or {})})
+    full = CameraIdentifier.load(model, det)
     roi = CameraIdentifier(full.filt, DetectorConfig(**{**det.to_dict(),
                                                         "roi": EvalConfig().roi}))
     # A low threshold (−1.2 on the SVM scale) makes the pallet-free clutter images produce many
@@ -95,11 +100,13 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=48)
     ap.add_argument("--out", default="var/camera_speed_golden.json")
     ap.add_argument("--golden", default="var/camera_speed_golden.json")
+    ap.add_argument("--model", default=None, help="pinned model (default: deployed)")
+    ap.add_argument("--overrides", default="{}", help="JSON detector settings for --model")
     a = ap.parse_args()
     import cv2
 
     cv2.setNumThreads(1)
-    idfs = identifiers()
+    idfs = identifiers(a.model, json.loads(a.overrides))
     if a.mode == "record":
         rec = []
         for s in range(a.seed, a.seed + a.n):

@@ -3,12 +3,14 @@
 # rejection thresholds (thesis §3.2.3.1); threshold / correction (eq. 5.10) / cov_scale
 # default to the values fitted with the model (see docs/qualification/camera_training.md).
 # low_light_mean / low_light_blur: frames darker than this mean grey level are denoised
-# (Gaussian σ px) before the HOG pyramid; chosen on the control set (camera_training.md).
+# (Gaussian σ px) before the HOG pyramid; chosen on the control set (camera_training.md):
+# σ 2 → 3 px found 3 more of 32 low-light control pallets, σ 4 gave clutter false accepts.
 # per_octave / fusion_octaves: 15 pyramid levels per octave and the eq. 3.2 product over the
 # levels within ±0.8 octave of a detection — chosen on the control set (camera_training.md):
 # more multiplied level maps give the sharper eq. 3.3 map the 50 % ellipse test needs.
-# threshold, correction and cov_scale come from the model (fitted on control images drawn
-# like the evaluation's, inside the thesis envelope 1.5–4 m / ±15°).
+# threshold, correction, cov_scale and the appearance offset regressor come from the model
+# (fitted on control images drawn like the evaluation's, inside the thesis envelope
+# 1.5–4 m / ±15°); offset_regressor: false switches the regressor off (eq. 5.10 only).
 image_width: 1024
 image_height: 768
 camera_name: camera
@@ -60,7 +62,7 @@ distortion_coefficients_std:
 pallet_detector:
   model: models/pallet_hog.npz
   low_light_mean: 36.0
-  low_light_blur: 2.0
+  low_light_blur: 3.0
   per_octave: 15
   fusion_octaves: 0.8
   roi: null

@@ -86,6 +86,16 @@ def train_camera(
                                           help="Latent re-placement at every positive level."),
     mirror_pair: bool = typer.Option(False, "--mirror-pair/--single",
                                      help="Root filter plus its mirrored twin (mixture)."),
+    calibrate_only: Path | None = typer.Option(
+        None, "--calibrate-only", help="Keep this model's filter (and its training record), "
+        "re-run only the calibration on control images (threshold, offset regressor, eq. 5.10, "
+        "σ scale)."),
+    offset_regressor: bool = typer.Option(True, "--offset-regressor/--no-offset-regressor",
+                                          help="Fit the appearance (yaw) peak offset."),
+    p_low_light: float = typer.Option(0.15, "--p-low-light",
+                                      help="Share of low-light training images."),
+    p_backlight: float = typer.Option(0.15, "--p-backlight",
+                                      help="Share of backlit training images."),
 ) -> None:
     """Train the HOG root filter on simulated images and fit its calibration."""
     import time
@@ -104,7 +114,11 @@ def train_camera(
                         mining_rounds=rounds, C=C, latent_rounds=latent_rounds,
                         neg_max_iou=neg_max_iou, loc_du=loc_du or None,
                         loc_dv=loc_dv or None, loc_scale=loc_scale, mirror_pair=mirror_pair,
-                        pos_levels=pos_levels, latent_per_level=latent_per_level)
+                        pos_levels=pos_levels, latent_per_level=latent_per_level,
+                        offset_regressor=offset_regressor, p_low_light=p_low_light,
+                        p_backlight=p_backlight)
+    if not (0 <= p_low_light and 0 <= p_backlight and p_low_light + p_backlight <= 1):
+        raise InputError("--p-low-light/--p-backlight: shares in [0, 1] with sum ≤ 1")
     # The detector settings of the camera YAML (low-light denoising, fusion, rejection) are
     # used in training and calibration too, so the fitted values belong to that pipeline.
     _, det = load_camera_config(DEFAULT_CAMERA_YAML)
@@ -114,17 +128,45 @@ def train_camera(
     cfg.low_light_mean, cfg.low_light_blur = det.low_light_mean, det.low_light_blur
     t0 = time.perf_counter()
     c0 = time.process_time()
-    renderer = T.cached(T.sim_renderer(cfg.distance, cfg.yaw_deg),
+    renderer = T.cached(T.sim_renderer(cfg.distance, cfg.yaw_deg, p_low_light=cfg.p_low_light,
+                                       p_backlight=cfg.p_backlight),
                         str(cache) if cache is not None else None)
-    filt, info = T.train_filter(renderer, cfg, log=con.print)
+    if calibrate_only is not None:
+        from services.camera.model import RootFilter
+
+        if not calibrate_only.is_file():
+            raise InputError(f"{calibrate_only}: no such camera model file")
+        filt = RootFilter.load(calibrate_only)
+        training = filt.meta.get("training", {})
+        old_cfg = training.get("config", {})
+        for k in ("seed", "n_pos_images", "distance", "yaw_deg", "p_low_light",
+                  "p_backlight"):  # the filter's own training images
+            if k in old_cfg:
+                setattr(cfg, k, tuple(old_cfg[k]) if isinstance(old_cfg[k], list) else old_cfg[k])
+        renderer = T.cached(T.sim_renderer(cfg.distance, cfg.yaw_deg,
+                                           p_low_light=cfg.p_low_light,
+                                           p_backlight=cfg.p_backlight),
+                            str(cache) if cache is not None else None)
+        filt.meta = {k: v for k, v in filt.meta.items() if k == "training"
+                     or k == "mirror_pair"}
+    else:
+        filt, info = T.train_filter(renderer, cfg, log=con.print)
     # Calibration on control images drawn like the evaluation's (thesis envelope).
     control = T.cached(T.envelope_renderer(),
                        str(cache / "control_env") if cache is not None else None)
-    cal = T.calibrate(filt, control, cfg, log=con.print, base=base)
-    filt.meta = {**filt.meta, **cal, "training": {**info, "seconds_total": time.perf_counter() - t0,
-                                     "cpu_seconds_total": time.process_time() - c0,
-                                     "config": {k: (list(v) if isinstance(v, tuple) else v)
-                                                for k, v in cfg.__dict__.items()}}}
+    c1 = time.perf_counter()
+    cal = T.calibrate(filt, control, cfg, log=con.print, base=base, offset_renderer=renderer)
+    if calibrate_only is not None:
+        training = {**training, "calibration_only_seconds": time.perf_counter() - c1,
+                    "calibration_config": {"n_control_images": cfg.n_control_images,
+                                           "n_control_neg_images": cfg.n_control_neg_images,
+                                           "offset_regressor": cfg.offset_regressor}}
+    else:
+        training = {**info, "seconds_total": time.perf_counter() - t0,
+                    "cpu_seconds_total": time.process_time() - c0,
+                    "config": {k: (list(v) if isinstance(v, tuple) else v)
+                               for k, v in cfg.__dict__.items()}}
+    filt.meta = {**filt.meta, **cal, "training": training}
     out.parent.mkdir(parents=True, exist_ok=True)
     filt.save(out)
     if report is not None:

@@ -24,6 +24,7 @@ from services.camera.hog import (
     to_gray,
 )
 from services.camera.model import RootFilter, score_planes_max
+from services.camera.offset import OffsetRegressor
 from services.camera.scoremap import (
     Detection,
     check_detection,
@@ -73,6 +74,9 @@ class DetectorConfig:
     # trained with the same step, so it is on by default.
     low_light_mean: float | None = 36.0
     low_light_blur: float = 2.0
+    # Appearance-based horizontal offset of the peak (services/camera/offset.py), applied
+    # before eq. 5.10 when the model carries a fitted regressor; False = eq. 5.10 only.
+    offset_regressor: bool = True
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "pallet_detector") -> DetectorConfig:
@@ -147,6 +151,12 @@ class CameraIdentifier:
 
     # -- pipeline ------------------------------------------------------------------------
     def score_pyramid(self, gray: np.ndarray) -> tuple[list[float], list[np.ndarray]]:
+        scales, _, maps = self.score_pyramid_planes(gray)
+        return scales, maps
+
+    def score_pyramid_planes(self, gray: np.ndarray
+                             ) -> tuple[list[float], list[np.ndarray], list[np.ndarray]]:
+        """Scales, channel-first feature planes and score maps of every level."""
         cfg = self.config
         fh, fw = self.filt.shape
         scales = pyramid_scales(gray.shape[:2], cfg.min_scale, cfg.image_scale, cfg.per_octave,
@@ -160,7 +170,26 @@ class CameraIdentifier:
         if self.filt.meta.get("mirror_pair"):  # the mirrored twin of the root filter
             ws.append(mirror_features(self.filt.weights))
         maps = [score_planes_max(p, ws, self.filt.bias, self.pad) for p in planes]
-        return scales, maps
+        return scales, planes, maps
+
+    def window(self, planes: np.ndarray, det: Detection) -> np.ndarray:
+        """The detection's (fh, fw, 31) feature window (zero features outside the level,
+        as the implicit padding of the scoring)."""
+        fh, fw = self.filt.shape
+        d, h, w = planes.shape
+        y, x = det.cell
+        out = np.zeros((d, fh, fw), np.float32)
+        y0, y1, x0, x1 = max(y, 0), min(y + fh, h), max(x, 0), min(x + fw, w)
+        if y1 > y0 and x1 > x0:
+            out[:, y0 - y:y1 - y, x0 - x:x1 - x] = planes[:, y0:y1, x0:x1]
+        return out.transpose(1, 2, 0)
+
+    @property
+    def offset_regressor(self) -> OffsetRegressor | None:
+        if not self.config.offset_regressor:
+            return None
+        d = self.filt.meta.get("offset_regressor")
+        return OffsetRegressor.from_dict(d) if d else None
 
     @property
     def pad(self) -> tuple[int, int]:
@@ -187,7 +216,7 @@ class CameraIdentifier:
                 v0 = c * (y + 1 + top) / s - 0.5
                 u1 = c * (x + 1 + right) / s - 0.5
                 v1 = c * (y + 1 + bottom) / s - 0.5
-                dets.append(Detection((u0, v0, u1, v1), float(m[yp, xp]), li, s))
+                dets.append(Detection((u0, v0, u1, v1), float(m[yp, xp]), li, s, (y, x)))
         return dets
 
     def describe(self, det: Detection, scales: list[float], maps: list[np.ndarray],
@@ -220,8 +249,10 @@ class CameraIdentifier:
         return [d for d, _ in self.identify_debug(image_bgr, image_id, **envelope)]
 
     def identify_debug(self, image_bgr: np.ndarray, image_id: str | None = None,
-                       **envelope: Any) -> list[tuple[CameraIdentification, dict[str, Any]]]:
-        """Identifications plus the raw eq. 3.3 values (σ before calibration, levels)."""
+                       debug: bool = False, **envelope: Any
+                       ) -> list[tuple[CameraIdentification, dict[str, Any]]]:
+        """Identifications plus the raw eq. 3.3 values (σ before calibration, levels);
+        ``debug`` adds each detection's feature window (offset-regressor training)."""
         if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim not in (2, 3):
             raise InputError("image: expected an HxW or HxWx3 uint8 array")
         gray = denoise_low_light(to_gray(image_bgr), self.config.low_light_mean,
@@ -234,13 +265,14 @@ class CameraIdentifier:
                 raise InputError(f"roi {self.config.roi} outside the {gray.shape[0]}-row image")
             gray = gray[v0:v1]
             v_off = v0
-        scales, maps = self.score_pyramid(gray)
+        scales, planes, maps = self.score_pyramid_planes(gray)
         dets = nms(self.raw_detections(scales, maps), self.config.nms_overlap)
         dets = dets[: self.config.max_detections]
         out = []
         corr = self.correction
         a_u, a_v = self.cov_scale
         floor = self.cov_floor
+        reg = self.offset_regressor
         for det in dets:
             peak, std, n_lev = self.describe(det, scales, maps, gray.shape[:2])
             reason = None if n_lev else "score maps have no common support"
@@ -250,15 +282,23 @@ class CameraIdentifier:
             accepted = reason is None
             bbox = (det.bbox[0], det.bbox[1] + v_off, det.bbox[2], det.bbox[3] + v_off)
             raw_peak = (peak[0], peak[1] + v_off)
-            final = corr.apply(raw_peak, bbox) if accepted else raw_peak  # eq. 5.10
+            win = self.window(planes[det.level], det) if (reg is not None or debug) else None
+            du = 0.0
+            if accepted and reg is not None:  # appearance (yaw) offset, see offset.py
+                du = reg.predict(win) * (bbox[2] - bbox[0])
+            final = (corr.apply((raw_peak[0] + du, raw_peak[1]), bbox) if accepted
+                     else raw_peak)  # eq. 5.10
             cov = [[(a_u * std[0]) ** 2 + floor**2, 0.0], [0.0, (a_v * std[1]) ** 2 + floor**2]]
             ident = CameraIdentification(
                 bbox=tuple(float(v) for v in bbox), peak=(float(final[0]), float(final[1])),
                 covariance=cov, score=det.score, accepted=accepted, reason=reason,
                 image_id=image_id, **envelope,
             )
-            out.append((ident, {"raw_peak": raw_peak, "std": std, "levels": n_lev,
-                                "scale": det.scale}))
+            dbg = {"raw_peak": raw_peak, "std": std, "levels": n_lev, "scale": det.scale,
+                   "offset_px": du}
+            if debug:
+                dbg["window"] = win
+            out.append((ident, dbg))
         return out
 
 

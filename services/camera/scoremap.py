@@ -26,6 +26,7 @@ class Detection:
     score: float
     level: int
     scale: float
+    cell: tuple[int, int] = (0, 0)  # window top-left (row, col) in the level's feature cells
 
 
 @dataclass

@@ -106,17 +106,24 @@ class TrainConfig:
     image_scale: float = 1.0
     min_scale: float = 0.15
     per_octave: int = 10
+    offset_regressor: bool = True  # calibration: fit the appearance offset (offset.py)
+    # shares of low-light / backlit training images (the evaluation draws 0.15 / 0.15)
+    p_low_light: float = 0.15
+    p_backlight: float = 0.15
 
 
-def sample_conditions(rng: np.random.Generator) -> dict[str, Any]:
-    """Lighting/optics variation: brightness, low light, backlight, noise, blur, motion."""
+def sample_conditions(rng: np.random.Generator, p_low_light: float = 0.15,
+                      p_backlight: float = 0.15) -> dict[str, Any]:
+    """Lighting/optics variation: brightness, low light, backlight, noise, blur, motion.
+    The evaluation uses the default shares; training may over-sample the hard conditions
+    (same draws, so the other conditions of a seed do not change)."""
     r = rng.random()
     c: dict[str, Any] = {
         "brightness": float(rng.uniform(0.6, 1.3)),
         "noise_sigma": float(rng.uniform(1.0, 6.0)),
         "blur_sigma": float(rng.uniform(0.0, 1.0)),
-        "low_light": bool(r < 0.15),
-        "backlight": bool(0.15 <= r < 0.30),
+        "low_light": bool(r < p_low_light),
+        "backlight": bool(p_low_light <= r < p_low_light + p_backlight),
     }
     if rng.random() < 0.2:
         c["motion_blur_px"] = float(rng.uniform(1.0, 4.0))
@@ -125,13 +132,14 @@ def sample_conditions(rng: np.random.Generator) -> dict[str, Any]:
 
 def sim_renderer(distance: tuple[float, float] = (1.0, 6.0),
                  yaw_deg: tuple[float, float] = (-30.0, 30.0),
-                 n_pallets: tuple[int, int] = (1, 2)) -> Renderer:
+                 n_pallets: tuple[int, int] = (1, 2), p_low_light: float = 0.15,
+                 p_backlight: float = 0.15) -> Renderer:
     """Images from the project simulator (forksight.sim.camera + random_scenario)."""
     from forksight.sim.camera import ImageConditions, render_image
     from forksight.sim.scenarios import random_scenario
 
     def render(seed: int, no_pallets: bool, rng: np.random.Generator) -> Sample:
-        cond = sample_conditions(rng)
+        cond = sample_conditions(rng, p_low_light, p_backlight)
         scn = random_scenario(seed, n_pallets=n_pallets, distance=distance, yaw_deg=yaw_deg,
                               distractors=True, no_pallets=no_pallets)
         res = render_image(scn.scene, scn.world_T_camera(), scn.rig.intrinsics,
@@ -551,8 +559,8 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
 
 def _match_control(out: list, s: Sample) -> tuple[list, int]:
     """Per visible face: best accepted identification (box covering ≥ 50 %) as
-    (score, raw peak, std, bbox, target, distance); plus the count of accepted detections
-    on nothing (false positives)."""
+    (score, raw peak, std, bbox, target, distance, feature window or None); plus the count
+    of accepted detections on nothing (false positives)."""
     rows = []
     used = set()
     for b, c, d in zip(s.boxes, s.centers, s.distances, strict=True):
@@ -566,7 +574,8 @@ def _match_control(out: list, s: Sample) -> tuple[list, int]:
         if best is not None:
             ident, dbg = out[best[1]]
             used.add(best[1])
-            rows.append((ident.score, dbg["raw_peak"], dbg["std"], ident.bbox, tuple(c), float(d)))
+            rows.append((ident.score, dbg["raw_peak"], dbg["std"], ident.bbox, tuple(c), float(d),
+                         dbg.get("window")))
     excl = _excluded(s)
     fp = sum(1 for k, (ident, _) in enumerate(out) if ident.accepted and k not in used
              and _iou_cover(np.array([ident.bbox]), excl).max(initial=0.0) < 0.1)
@@ -575,7 +584,8 @@ def _match_control(out: list, s: Sample) -> tuple[list, int]:
 
 def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
               log: Callable[[str], None] = lambda s: None,
-              base: dict[str, Any] | None = None) -> dict[str, Any]:
+              base: dict[str, Any] | None = None,
+              offset_renderer: Renderer | None = None) -> dict[str, Any]:
     """Fit, on control images (seeds never used for the filter nor for evaluation), the
     detection threshold, the eq. 5.10 correction and the σ scale of the eq. 3.3 covariance,
     and measure precision/recall there (the training report's held-out set).
@@ -583,7 +593,11 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
     Threshold: ``thr_margin`` above the best accepted detection on the control clutter
     images (a margin for the tail of a larger unseen set), but at most the ``thr_quantile``
     quantile of the matched pallet scores (recall wins when they conflict).
-    Correction: least squares of peak → true face centre (eq. 5.10).
+    Offset regressor (``cfg.offset_regressor``, services/camera/offset.py): ridge fit of the
+    horizontal true-centre offset from the detection window, on the matched control
+    detections plus those on the filter-training pallet images (``offset_renderer``, same
+    seeds as train_filter's positives) — the yaw-dependent part eq. 5.10 cannot represent.
+    Correction: least squares of (regressed) peak → true face centre (eq. 5.10).
     σ scale: per axis a² = mean((e² − floor²)/σ²) of the corrected peak error, so that the
     mean NEES is ≈ 2 on the control set (the eq. 3.3 σ is a score-map spread, not a pixel
     error; the thesis uses it for rejection, fusion needs it in pixels).
@@ -603,39 +617,69 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
             "per_octave": cfg.per_octave, **(base or {}), "threshold": thr,
             "level_threshold": level_thr,
             "correction": {"k_w": 0.0, "k_h": 0.0}, "cov_scale": (1.0, 1.0),
-            "cov_floor_px": 0.0}))
+            "cov_floor_px": 0.0, "offset_regressor": False}))
 
     pos = [renderer(CONTROL_SEED_BASE + cfg.seed * 10_000 + i, False,
                     np.random.default_rng([cfg.seed, 4, i])) for i in range(cfg.n_control_images)]
     neg = [renderer(CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + i, True,
                     np.random.default_rng([cfg.seed, 5, i]))
            for i in range(cfg.n_control_neg_images)]
+    # One detection pass at the probe threshold serves both the threshold fit and the final
+    # numbers: greedy NMS keeps a box depending only on higher-scoring boxes and the level
+    # inclusion score is fixed, so the output at threshold t is exactly the probe output
+    # restricted to scores > t (up to the max_detections cap, far from reached here).
     probe = ident(probe_thr)
+    outs = [probe.identify_debug(s.gray, debug=True) for s in pos]
     scores = []
-    for s in pos:
-        scores += [r[0] for r in _match_control(probe.identify_debug(s.gray), s)[0]]
-    neg_acc = [d.score for s in neg for d in probe.identify(s.gray) if d.accepted]
-    neg_max = max(neg_acc, default=-1.0)
+    for s, out in zip(pos, outs, strict=True):
+        scores += [r[0] for r in _match_control(out, s)[0]]
+    neg_acc_img = [[d.score for d in probe.identify(s.gray) if d.accepted] for s in neg]
+    neg_max = max((v for a in neg_acc_img for v in a), default=-1.0)
     q = float(np.quantile(scores, cfg.thr_quantile)) if scores else 0.0
     thr = float(min(neg_max + cfg.thr_margin, q))
     final = ident(thr)
     rows, fp = [], 0
-    for s in pos:
-        r, f = _match_control(final.identify_debug(s.gray), s)
+    for s, out in zip(pos, outs, strict=True):
+        r, f = _match_control([(i, d) for i, d in out if i.score > thr], s)
         rows += r
         fp += f
-    fp_neg = sum(d.accepted for s in neg for d in final.identify(s.gray))
+    reg = None
+    n_reg = n_reg_train = 0
+    if cfg.offset_regressor and rows:
+        from services.camera.offset import fit_offset_regressor
+
+        extra = []
+        if offset_renderer is not None:
+            for i in range(cfg.n_pos_images):
+                s = offset_renderer(TRAIN_SEED_BASE + cfg.seed * 10_000 + i, False,
+                                    np.random.default_rng([cfg.seed, 1, i]))
+                extra += _match_control(final.identify_debug(s.gray, debug=True), s)[0]
+        fit_rows = [r for r in rows + extra
+                    if np.hypot(*(np.subtract(r[4], r[1]))) <= 40.0]  # drop gross mismatches
+        if len(fit_rows) >= 20:
+            reg = fit_offset_regressor(
+                np.array([r[6] for r in fit_rows]),
+                np.array([(r[4][0] - r[1][0]) / (r[3][2] - r[3][0]) for r in fit_rows]),
+                seed=cfg.seed)
+            n_reg, n_reg_train = len(fit_rows), len(extra)
+            log(f"offset regressor: {len(fit_rows)} windows ({len(extra)} from training "
+                f"images), ridge α {reg.alpha:g}")
+        else:
+            log(f"offset regressor: only {len(fit_rows)} windows, not fitted")
+    fp_neg = sum(v > thr for a in neg_acc_img for v in a)
     n_faces = int(sum(len(s.boxes) for s in pos))
     if not rows:  # a useless filter: keep neutral calibration values and say so
         log("calibration: WARNING no control pallet was accepted; neutral calibration")
-        rows = [(thr, (0.0, 0.0), (1.0, 1.0), (0.0, 0.0, 1.0, 1.0), (0.0, 0.0), 0.0)]
+        rows = [(thr, (0.0, 0.0), (1.0, 1.0), (0.0, 0.0, 1.0, 1.0), (0.0, 0.0), 0.0, None)]
         tp_real = 0
     else:
         tp_real = len(rows)
-    peaks = np.array([r[1] for r in rows])
+    peaks = np.array([r[1] for r in rows], dtype=float)
     stds = np.array([r[2] for r in rows])
     bboxes = np.array([r[3] for r in rows])
     targets = np.array([r[4] for r in rows])
+    if reg is not None:  # the regressed offset comes first, eq. 5.10 on what remains
+        peaks[:, 0] += np.array([reg.predict(r[6]) for r in rows]) * (bboxes[:, 2] - bboxes[:, 0])
     corr = fit_correction(peaks, bboxes, targets)
     w = bboxes[:, 2] - bboxes[:, 0]
     h = bboxes[:, 3] - bboxes[:, 1]
@@ -650,6 +694,8 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
         "threshold": thr, "level_threshold": level_thr,
         "correction": corr.to_dict(), "cov_scale": [float(a[0]), float(a[1])],
         "cov_floor_px": floor,
+        **({"offset_regressor": {**reg.to_dict(), "windows": n_reg, "from_training_images":
+                                 n_reg_train}} if reg is not None else {}),
         "control": {
             "images": len(pos), "clutter_images": len(neg), "faces": n_faces,
             "accepted": tp, "recall": tp / max(n_faces, 1),
@@ -722,6 +768,14 @@ def training_report(meta: dict[str, Any]) -> str:
         f"- eq. 5.10 correction: k_w = {meta['correction']['k_w']:.4f}, "
         f"k_h = {meta['correction']['k_h']:.4f} (thesis: 0.05, 0.12 for its rig/model)",
         f"- covariance: σ = a·σ(eq. 3.3) ⊕ {meta['cov_floor_px']} px, a = "
-        f"{meta['cov_scale'][0]:.3f} (u), {meta['cov_scale'][1]:.3f} (v)", "",
+        f"{meta['cov_scale'][0]:.3f} (u), {meta['cov_scale'][1]:.3f} (v)",
     ]
+    reg = meta.get("offset_regressor")
+    if reg:
+        lines.insert(len(lines) - 2, (
+            f"- appearance offset regressor (services/camera/offset.py, applied before eq. 5.10): "
+            f"ridge α = {reg['alpha']:g} on {reg.get('windows', '?')} matched detection windows "
+            f"({reg.get('from_training_images', '?')} from the filter-training pallet images, "
+            "the rest from the control pallet images), each also mirrored"))
+    lines.append("")
     return "\n".join(lines)

@@ -26,9 +26,17 @@ def equivalence():
     return eq
 
 
+# The recording's model (HEAD of fd50563…ab0c891) and detector settings: the check pins the
+# pipeline code, not the deployed model (retraining changes outputs on purpose).
+GOLDEN_MODEL = Path(__file__).resolve().parent / "data" / "speed_golden_model.npz"
+GOLDEN_SETTINGS = {"low_light_blur": 2.0, "low_light_mean": 36.0, "per_octave": 15,
+                   "fusion_octaves": 0.8, "roi": None, "image_scale": 1.0, "max_shift": 0.2,
+                   "max_ellipse": 0.5, "nms_overlap": 0.5, "offset_regressor": False}
+
+
 @pytest.fixture(scope="module")
 def idfs(equivalence):
-    return equivalence.identifiers()
+    return equivalence.identifiers(str(GOLDEN_MODEL), GOLDEN_SETTINGS)
 
 
 RECORDS = json.loads(GOLDEN.read_text())["records"]

@@ -34,3 +34,23 @@ def test_tiny_model_finds_synthetic_face(synth):
     iw = min(best.bbox[2], gt[2]) - max(best.bbox[0], gt[0])
     ih = min(best.bbox[3], gt[3]) - max(best.bbox[1], gt[1])
     assert iw > 0.5 * (gt[2] - gt[0]) and ih > 0.3 * (gt[3] - gt[1])
+
+
+def test_calibration_runs_and_is_deterministic(synth):
+    """calibrate() on a tiny synthetic control set: same numbers twice, the threshold rule
+    min(best clutter score + margin, pallet-score quantile), and the offset regressor fitted
+    once enough matched windows exist."""
+    from services.camera.train import calibrate
+
+    filt, _ = train_filter(synth, TrainConfig(seed=0, **TINY))
+    cfg = TrainConfig(seed=0, n_control_images=48, n_control_neg_images=4,
+                      **{k: v for k, v in TINY.items() if k in ("min_scale", "per_octave")})
+    base = dict(max_ellipse=10.0, max_shift=1.0, low_light_mean=None)
+    a = calibrate(filt, synth, cfg, base=base)
+    b = calibrate(filt, synth, cfg, base=base)
+    assert a == b
+    c = a["control"]
+    assert a["threshold"] == min(c["clutter_max_accepted_score_probe"] + cfg.thr_margin,
+                                 c["score_q02"])
+    assert c["accepted"] >= 20, c
+    assert "offset_regressor" in a and a["offset_regressor"]["windows"] >= 20
