@@ -59,7 +59,7 @@ class LaserConfig:
     # σ of a weak pull of each LM run to its start pose (x, y, θ): stops LM drifting
     # along a direction the coupled points do not observe; None = off
     lm_anchor: tuple[float, float, float] | None = (0.05, 0.05, 0.05)
-    # xtol = ftol of each LM run (least_squares, scaled by x_scale 5 cm / 0.05 rad): the
+    # xtol = ftol of each LM run (MINPACK lmder, scaled by 5 cm / 0.05 rad): the
     # ICP re-solves after every re-association, so 1e-4 (answers within ~25 µm of 1e-6's,
     # < 2 % of their σ; benchmarks/laser_identify.py --set lm_tol=1e-6 to compare) suffices
     lm_tol: float = 1e-4

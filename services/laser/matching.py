@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import leastsq
 
 from .model import PalletModel
 from .silhouette import EMPTY, Silhouettes, corner_bearing_pose, corner_points
@@ -255,14 +255,17 @@ def edge_range(phi: np.ndarray, pose: np.ndarray, model: PalletModel, edge: np.n
     return _EdgeRange(phi, model, edge)(pose)
 
 
+_LM_DIAG = 1.0 / np.array([0.05, 0.05, 0.05])  # least_squares' x_scale
+
+
 def _lm(rho: np.ndarray, phi: np.ndarray, sd: np.ndarray, edge: np.ndarray,
         pose: np.ndarray, model: PalletModel, anchor: np.ndarray | None = None,
         sil: Silhouettes = EMPTY, tol: float = 1e-6) -> tuple[np.ndarray, int, bool]:
     """LM on the Mahalanobis residuals (eq. 3.13) for a fixed association; the residual
     σ are those of the current ICP iteration (re-weighted between iterations). The
-    analytic Jacobian (eq. 3.12 differentiated) is passed to least_squares; residuals and
+    analytic Jacobian (eq. 3.12 differentiated) is passed to MINPACK's lmder; residuals and
     Jacobian share one evaluation per pose (LM asks for both at the same points).
-    ``tol``: least_squares' xtol and ftol."""
+    ``tol``: xtol and ftol."""
     p_sil = corner_points(model, sil.block, sil.sign)
     er = _EdgeRange(phi, model, edge)
     n, m = rho.size, len(sil)
@@ -306,9 +309,12 @@ def _lm(rho: np.ndarray, phi: np.ndarray, sd: np.ndarray, edge: np.ndarray,
             out[n + m:] = J_anchor
         return out
 
-    sol = least_squares(fun, pose, jac=jac, method="lm", xtol=tol, ftol=tol,
-                        x_scale=np.array([0.05, 0.05, 0.05]), max_nfev=30)
-    return sol.x, int(sol.nfev), bool(sol.status > 0)
+    # MINPACK's lmder (Levenberg–Marquardt) — the very call least_squares(method="lm",
+    # x_scale=0.05, gtol=1e-8) makes, bit for bit, without its per-evaluation wrappers,
+    # which cost more than the solver on these 3-parameter problems (see laser_method.md)
+    x, _, info, _, ier = leastsq(fun, pose, Dfun=jac, full_output=True, ftol=tol, xtol=tol,
+                                 gtol=1e-8, maxfev=30, factor=100.0, diag=_LM_DIAG)
+    return np.asarray(x, dtype=float), int(info["nfev"]), bool(ier in (1, 2, 3, 4))
 
 
 def match(rho: np.ndarray, phi: np.ndarray, sigma_rho: np.ndarray, sigma_phi: np.ndarray,
