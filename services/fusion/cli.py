@@ -40,8 +40,13 @@ def qualify_fusion(
                                           "the size gate is refitted on them."),
     separation_trials: int = typer.Option(400, help="Trials per separation in the "
                                           "distractor-separation study (0 = skip)."),
+    stationary_scans: int | None = typer.Option(None, help="Scans identified per request "
+                                                "while the vehicle stands still (moving: 1); "
+                                                "default: laser.scans of deploy/agv.yaml."),
 ) -> None:
     """Confirmation rate in the 1.5–4 m / ±15° envelope and confirmed false positives."""
+    from dataclasses import replace
+
     from rich.console import Console
 
     from services.fusion.qualify import CampaignConfig, markdown_report, run_campaign
@@ -53,10 +58,12 @@ def qualify_fusion(
     err = Console(stderr=True)
     if separation_trials < 0:
         raise InputError("--separation-trials: must be ≥ 0")
+    if stationary_scans is not None and stationary_scans < 1:
+        raise InputError("--stationary-scans: must be ≥ 1")
     cc = CampaignConfig(seed=seed, scenes=scenes, rendered=rendered,
                         separation_trials=separation_trials)
-    from dataclasses import replace
-
+    if stationary_scans is not None:
+        cc = replace(cc, stationary_scans=stationary_scans)
     from services.fusion.fuse import FusionConfig
 
     fc = FusionConfig()

@@ -74,6 +74,9 @@ def campaign_charts(result: dict[str, Any], out_dir: Path) -> list[Path]:
     fig.savefig(f1, dpi=120)
     plt.close(fig)
     files.append(f1)
+    f3 = motion_chart(result, out_dir)
+    if f3 is not None:
+        files.append(f3)
     hist = result.get("_mhd", {})
     if hist:
         fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -95,3 +98,40 @@ def campaign_charts(result: dict[str, Any], out_dir: Path) -> list[Path]:
         plt.close(fig)
         files.append(f2)
     return files
+
+
+def motion_chart(result: dict[str, Any], out_dir: Path) -> Path | None:
+    """Envelope confirmed ratio per tier, overall and by motion state, with the Wilson 95 %
+    intervals: where the misses are (stationary = multi-scan, moving = one scan)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tiers = [(n, t) for n, t in result["tiers"].items() if t and t.get("by_motion")]
+    if not tiers:
+        return None
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    width = 0.8 / len(tiers)
+    for j, (name, t) in enumerate(tiers):
+        cells = [(t["confirmed_ratio"], t.get("confirmed_ratio_ci95"), t["pallets_in_envelope"])]
+        cells += [(t["by_motion"][s]["confirmed_ratio"], t["by_motion"][s]["confirmed_ratio_ci95"],
+                   t["by_motion"][s]["pallets_in_envelope"]) for s in ("stationary", "moving")]
+        xs = np.arange(3) + (j - (len(tiers) - 1) / 2) * width
+        ys = [c[0] or 0.0 for c in cells]
+        err = np.array([[y - c[1][0], c[1][1] - y] if c[1] else [0.0, 0.0]
+                        for y, c in zip(ys, cells, strict=True)]).T
+        ax.bar(xs, ys, width * 0.9, yerr=err, capsize=3, label=name)
+        for x, c in zip(xs, cells, strict=True):
+            ax.text(x, 0.02, f"n={c[2]}", ha="center", fontsize=6, rotation=90, color="w")
+    ax.axhline(0.95, color="k", lw=0.8, ls=":")
+    ax.set_xticks(range(3), ["all", "stationary", "moving"])
+    ax.set_ylim(0, 1.02)
+    ax.set_ylabel("confirmed share in the envelope")
+    ax.set_title("Fusion: confirmed by motion state (Wilson 95 %)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    f = out_dir / "fusion_confirmed_by_motion.png"
+    fig.savefig(f, dpi=120)
+    plt.close(fig)
+    return f

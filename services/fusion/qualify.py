@@ -46,6 +46,32 @@ from services.fusion.synthetic import camera_id, floor_point, laser_id, true_pix
 
 DIST_BINS = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.01)
 T0 = 1_767_225_600 * 1_000_000_000
+DEPLOY_YAML = Path(__file__).resolve().parents[2] / "deploy" / "agv.yaml"
+# services/laser/service.py: the vehicle counts as moving when |v| or |ω| of the odometry
+# exceeds this; then it identifies from the newest scan alone (merging scans swept while
+# moving would smear the shape), otherwise from the last `laser.scans` scans (thesis §3.3)
+MOVING_EPS = 0.01
+MOTION_STATES = ("stationary", "moving")
+
+
+def deployed_stationary_scans(path: Path = DEPLOY_YAML) -> int:
+    """``laser.scans`` of the deployment file — what the laser service averages while the
+    vehicle stands still (thesis §5.4: it stops to acquire). 3 when the file is absent."""
+    from forksight.bus.config import load_config
+
+    if not path.is_file():
+        return 3  # = deploy/agv.yaml of Dec 13 2026
+    return max(1, int(load_config(path)["laser"]["scans"]))
+
+
+def is_moving(v: float, omega: float) -> bool:
+    """The laser service's motion test (on the odometry twist)."""
+    return abs(v) > MOVING_EPS or abs(omega) > MOVING_EPS
+
+
+def deployed_n_scans(v: float, omega: float, stationary_scans: int) -> int:
+    """How many consecutive scans the deployed laser service identifies from."""
+    return 1 if is_moving(v, omega) else max(1, int(stationary_scans))
 
 
 @dataclass(frozen=True)
@@ -67,6 +93,8 @@ class CampaignConfig:
     scenes_per_vehicle: int = 100  # statistical tier: one calibration error per vehicle
     clearance_m: float = 0.8  # distractor objects' centres at least this far from others
     separation_trials: int = 400  # per separation in the separation study
+    # scans identified per request while stationary (deployed laser service; moving: 1)
+    stationary_scans: int = field(default_factory=deployed_stationary_scans)
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -95,6 +123,11 @@ class Tally:
     false_examples: list[dict[str, Any]] = field(default_factory=list)
     # why envelope pallets found by both identifiers were not confirmed (reason → count)
     missed_given_both: dict[str, int] = field(default_factory=dict)
+    # envelope pallets by motion state ("stationary" / "moving") →
+    # [in envelope, laser found, confirmed, both found, confirmed given both, camera found]
+    by_motion: dict[str, list[int]] = field(default_factory=dict)
+    # face-in-view pallets by "state|distance bin" → [n, laser found, confirmed]
+    by_motion_dist: dict[str, list[int]] = field(default_factory=dict)
 
     def add(self, other: Tally) -> None:
         for k, v in asdict(other).items():
@@ -110,6 +143,12 @@ class Tally:
         self.false_examples += other.false_examples
         for k, v in other.missed_given_both.items():
             self.missed_given_both[k] = self.missed_given_both.get(k, 0) + v
+        for mine, theirs, width in ((self.by_motion, other.by_motion, 6),
+                                    (self.by_motion_dist, other.by_motion_dist, 3)):
+            for k, v in theirs.items():
+                acc = mine.setdefault(k, [0] * width)
+                for i in range(width):
+                    acc[i] += v[i]
 
     def summary(self) -> dict[str, Any]:
         q = np.asarray(self.true_min_mhd)
@@ -117,12 +156,38 @@ class Tally:
         bins = {k: {"pallets": v[0], "laser_found": v[1], "confirmed": v[2],
                     "confirmed_ratio": v[2] / v[0] if v[0] else None}
                 for k, v in sorted(self.by_dist.items())}
+        motion = {}
+        for state in MOTION_STATES:
+            n, lf, c, nb, cb, cf = self.by_motion.get(state, [0] * 6)
+            motion[state] = {
+                "pallets_in_envelope": n, "confirmed": c,
+                "confirmed_ratio": c / n if n else None, "confirmed_ratio_ci95": wilson(c, n),
+                "laser_found_ratio": lf / n if n else None,
+                "camera_found_ratio": cf / n if n else None,
+                # where the envelope misses are: neither / laser only / camera only missed
+                "missed": {"laser_and_camera": n - lf - cf + nb, "laser_only": cf - nb,
+                           "camera_only": lf - nb, "fusion_given_both": nb - cb},
+                "confirmed_ratio_given_laser": c / lf if lf else None,
+                "both_found": nb, "confirmed_ratio_given_both": cb / nb if nb else None,
+                "by_distance": {
+                    k.split("|")[1]: {"pallets": v[0], "laser_found": v[1], "confirmed": v[2],
+                                      "confirmed_ratio": v[2] / v[0] if v[0] else None}
+                    for k, v in sorted(self.by_motion_dist.items())
+                    if k.split("|")[0] == state}}
         return {
             "scenes": self.scenes,
             "pallets": self.pallets,
             "pallets_in_envelope": self.in_envelope,
             "envelope_out_of_view_excluded": self.in_envelope_out_of_view,
             "confirmed_ratio": self.env_confirmed / self.in_envelope if self.in_envelope else None,
+            "confirmed_ratio_ci95": wilson(self.env_confirmed, self.in_envelope),
+            "confirmed_ratio_stationary": motion["stationary"]["confirmed_ratio"],
+            "confirmed_ratio_stationary_ci95": motion["stationary"]["confirmed_ratio_ci95"],
+            "pallets_in_envelope_stationary": motion["stationary"]["pallets_in_envelope"],
+            "confirmed_ratio_moving": motion["moving"]["confirmed_ratio"],
+            "confirmed_ratio_moving_ci95": motion["moving"]["confirmed_ratio_ci95"],
+            "pallets_in_envelope_moving": motion["moving"]["pallets_in_envelope"],
+            "by_motion": motion,
             "laser_found_ratio": (self.env_laser_found / self.in_envelope
                                   if self.in_envelope else None),
             "confirmed_ratio_given_laser": (self.env_confirmed_given_laser / self.env_laser_found
@@ -130,6 +195,8 @@ class Tally:
             "both_found": self.env_both_found,
             "confirmed_ratio_given_both": (self.env_confirmed_given_both / self.env_both_found
                                            if self.env_both_found else None),
+            "confirmed_ratio_given_both_ci95": wilson(self.env_confirmed_given_both,
+                                                      self.env_both_found),
             "confirmed": self.confirmed,
             "confirmed_false": self.confirmed_false,
             "laser_false_positives": self.laser_fp,
@@ -152,6 +219,16 @@ class Tally:
             "false_examples": self.false_examples[:10],
             "missed_given_both": dict(sorted(self.missed_given_both.items())),
         }
+
+
+def wilson(k: int, n: int, level: float = 0.95) -> list[float] | None:
+    """Wilson score interval of a binomial proportion k/n (None when n = 0)."""
+    if n <= 0:
+        return None
+    from scipy.stats import binomtest
+
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=level, method="wilson")
+    return [float(ci.low), float(ci.high)]
 
 
 def _bin(d: float) -> str:
@@ -179,11 +256,14 @@ def _pair_mhd(f: FusedIdentification, cam: CameraIdentification) -> float | None
 
 def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.ndarray,
              cc: CampaignConfig, tag: str = "", cam_found: np.ndarray | None = None,
-             true_cams: list[CameraIdentification | None] | None = None) -> Tally:
+             true_cams: list[CameraIdentification | None] | None = None,
+             moving: bool | None = None) -> Tally:
     """Score one scene: truth poses (n, 3) in the laser frame at the laser stamp;
     ``cam_found`` marks truths the camera identifier found (to isolate the fusion) and
-    ``true_cams`` gives that camera identification, for the true-pair eq. 5.9 statistic."""
+    ``true_cams`` gives that camera identification, for the true-pair eq. 5.9 statistic;
+    ``moving`` files the envelope pallets under the vehicle's motion state."""
     t = Tally(scenes=1, pallets=len(truth))
+    state = None if moving is None else MOTION_STATES[int(bool(moving))]
     owner = [_match_truth(f.laser.pose, truth, cc) for f in fused]
     for f, k in zip(fused, owner, strict=True):
         if k < 0:
@@ -217,6 +297,11 @@ def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.nd
             b[0] += 1
             b[1] += found
             b[2] += conf
+            if state is not None:
+                b = t.by_motion_dist.setdefault(f"{state}|{_bin(d)}", [0, 0, 0])
+                b[0] += 1
+                b[1] += found
+                b[2] += conf
         if env and not in_view[i]:
             t.in_envelope_out_of_view += 1
         if env and in_view[i]:
@@ -224,6 +309,15 @@ def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.nd
             t.env_laser_found += found
             t.env_confirmed += conf
             t.env_confirmed_given_laser += conf and found
+            both = cam_found is not None and found and bool(cam_found[i])
+            if state is not None:
+                m = t.by_motion.setdefault(state, [0] * 6)
+                m[0] += 1
+                m[1] += found
+                m[2] += conf
+                m[3] += both
+                m[4] += both and conf
+                m[5] += cam_found is not None and bool(cam_found[i])
             if cam_found is not None and found and cam_found[i]:
                 t.env_both_found += 1
                 t.env_confirmed_given_both += conf
@@ -288,11 +382,18 @@ ASSUMED = {
 
 @dataclass
 class Pools:
-    """Measured identifier statistics (rendered tier) or the assumed fallback."""
+    """Measured identifier statistics (rendered tier) or the assumed fallback.
 
-    laser_tp: list[tuple[float, list[float], list[list[float]]]] = field(default_factory=list)
-    laser_recall: list[tuple[float, float, bool]] = field(default_factory=list)
-    laser_fp: list[tuple[list[float], list[list[float]]]] = field(default_factory=list)
+    Laser entries carry the number of scans they were identified from (last element): the
+    deployed service averages ``laser.scans`` scans while stationary and uses one while
+    moving, and the two differ in recall and error, so the statistical tier draws each
+    scene's laser outputs from the entries of its own scan count."""
+
+    # (distance, pose error, covariance, n_scans)
+    laser_tp: list[tuple[float, list[float], list[list[float]], int]] = field(
+        default_factory=list)
+    laser_recall: list[tuple[float, float, bool, int]] = field(default_factory=list)
+    laser_fp: list[tuple[list[float], list[list[float]], int]] = field(default_factory=list)
     # (distance, peak error px, covariance, box width / predicted face width)
     camera_tp: list[tuple[float, list[float], list[list[float]], float]] = field(
         default_factory=list)
@@ -302,6 +403,18 @@ class Pools:
     scenes: int = 0
     source: str = "assumed"
 
+    def __post_init__(self) -> None:
+        self._memo: dict[tuple, Any] = {}
+
+    def _memo_get(self, key: tuple, build: Callable[[], Any]) -> Any:
+        """Selections by (state, distance bin) are rebuilt only when the pools grow: the
+        statistical tier draws from thousands of entries ~20 times a scene."""
+        sig = (key, len(self.laser_tp), len(self.laser_recall), len(self.laser_fp),
+               len(self.camera_tp), len(self.camera_recall), len(self.camera_fp))
+        if sig not in self._memo:
+            self._memo[sig] = build()
+        return self._memo[sig]
+
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(asdict(self)))
@@ -309,6 +422,10 @@ class Pools:
     @staticmethod
     def load(path: Path) -> Pools:
         d = json.loads(path.read_text())
+        # pools written before the scan count was recorded: every rendered scene then was
+        # captured and identified from ONE scan
+        for key, width in (("laser_tp", 4), ("laser_recall", 4), ("laser_fp", 3)):
+            d[key] = [list(it) + [1] * (width - len(it)) for it in d.get(key, [])]
         return Pools(**d)
 
     def _by_bin(self, items: list, d: float, min_n: int = 8) -> list:
@@ -316,26 +433,62 @@ class Pools:
         same = [it for it in items if _bin(it[0]) == b]
         return same if len(same) >= min_n else items
 
-    def laser_error(self, d: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    @staticmethod
+    def _of_scans(items: list, n_scans: int | None, min_n: int = 20) -> list:
+        """The entries identified from ``n_scans`` scans; all of them (mixed) when there are
+        fewer than ``min_n`` of that count (``laser_pool_use`` reports when that happens)."""
+        if n_scans is None:
+            return items
+        same = [it for it in items if int(it[-1]) == int(n_scans)]
+        return same if len(same) >= min_n else items
+
+    def laser_pool_use(self, n_scans: int) -> dict[str, Any]:
+        """Which laser entries a scene identified from ``n_scans`` scans draws from."""
+        tp = [it for it in self.laser_tp if int(it[-1]) == n_scans]
+        rc = [it for it in self.laser_recall if int(it[-1]) == n_scans]
+        return {"true": len(tp), "recall_samples": len(rc),
+                "recall": float(np.mean([it[2] for it in rc])) if rc else None,
+                "errors_from": f"n_scans={n_scans}" if len(tp) >= 20 else "all (mixed)",
+                "recall_from": f"n_scans={n_scans}" if len(rc) >= 20 else "all (mixed)"}
+
+    def laser_error(self, d: float, rng: np.random.Generator, n_scans: int | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
         if len(self.laser_tp) >= 20:
-            items = self._by_bin(self.laser_tp, d)
-            _, e, c = items[int(rng.integers(len(items)))]
-            return np.asarray(e), np.asarray(c)
+            items = self._memo_get(("laser_tp", n_scans, _bin(d)), lambda: self._by_bin(
+                self._of_scans(self.laser_tp, n_scans), d))
+            it = items[int(rng.integers(len(items)))]
+            return np.asarray(it[1]), np.asarray(it[2])
         C = np.diag(np.asarray(ASSUMED["laser_sigma"]) ** 2) * (0.5 + 0.5 * d / 3.0)
         return rng.multivariate_normal(np.zeros(3), C), C
 
-    def laser_p_detect(self, d: float, yaw: float) -> float:
+    def laser_p_detect(self, d: float, yaw: float, n_scans: int | None = None) -> float:
         if len(self.laser_recall) >= 20:
-            items = [(a, c) for a, y, c in self.laser_recall if abs(y) <= math.radians(30.0)]
-            sel = self._by_bin(items, d)
-            return float(np.mean([c for _, c in sel]))
+            def build() -> float:
+                items = [(it[0], it[2]) for it in self._of_scans(self.laser_recall, n_scans)
+                         if abs(it[1]) <= math.radians(30.0)]
+                return float(np.mean([c for _, c in self._by_bin(items, d)]))
+
+            return self._memo_get(("laser_recall", n_scans, _bin(d)), build)
         return float(ASSUMED["laser_recall"])
+
+    def recorded_laser_fp(self, rng: np.random.Generator, n_scans: int | None = None
+                          ) -> tuple[list[float], list[list[float]]] | None:
+        """One recorded false positive of the real laser identifier (same scan count when
+        there are any)."""
+        src = self._memo_get(("laser_fp", n_scans), lambda: [
+            it for it in self.laser_fp if n_scans is None or int(it[-1]) == n_scans]
+            or self.laser_fp)
+        if not src:
+            return None
+        it = src[int(rng.integers(len(src)))]
+        return it[0], it[1]
 
     def camera_error(self, d: float, rng: np.random.Generator
                      ) -> tuple[np.ndarray, np.ndarray, float]:
         """Peak error, its covariance and the box-width ratio of one measured detection."""
         if len(self.camera_tp) >= 20:
-            items = self._by_bin(self.camera_tp, d)
+            items = self._memo_get(("camera_tp", _bin(d)),
+                                   lambda: self._by_bin(self.camera_tp, d))
             _, e, c, r = items[int(rng.integers(len(items)))]
             return np.asarray(e), np.asarray(c), float(r)
         C = np.eye(2) * float(ASSUMED["camera_sigma_px"]) ** 2
@@ -357,18 +510,20 @@ class Pools:
 
     def camera_p_detect(self, d: float) -> float:
         if len(self.camera_recall) >= 20:
-            sel = self._by_bin([(a, c) for a, c in self.camera_recall], d)
-            return float(np.mean([c for _, c in sel]))
+            return self._memo_get(("camera_recall", _bin(d)), lambda: float(np.mean(
+                [c for _, c in self._by_bin([(a, c) for a, c in self.camera_recall], d)])))
         return float(ASSUMED["camera_recall"])
 
     def fp_laser_cov(self, rng: np.random.Generator) -> np.ndarray:
-        src = [it[1] for it in self.laser_fp] or [it[2] for it in self.laser_tp]
+        src = self._memo_get(("laser_fp_cov",), lambda: [it[1] for it in self.laser_fp]
+                             or [it[2] for it in self.laser_tp])
         if src:
             return np.asarray(src[int(rng.integers(len(src)))])
         return np.diag(np.asarray(ASSUMED["laser_sigma"]) ** 2)
 
     def fp_camera_cov(self, rng: np.random.Generator) -> np.ndarray:
-        src = [it[1] for it in self.camera_fp] or [it[2] for it in self.camera_tp]
+        src = self._memo_get(("camera_fp_cov",), lambda: [it[1] for it in self.camera_fp]
+                             or [it[2] for it in self.camera_tp])
         if src:
             return np.asarray(src[int(rng.integers(len(src)))])
         return np.eye(2) * float(ASSUMED["camera_sigma_px"]) ** 2
@@ -419,16 +574,29 @@ def statistical_scene(i: int, cal: Calibration, true_cal: Calibration, pools: Po
     # distractors that fool one sensor each, like the scenario generator's (1–8 m, ±50°)
     fool_l = [p for p in (_place(rng, taken, (1.0, 8.0), (-50, 50), (-35, 35), cc.clearance_m)
                           for _ in range(int(rng.integers(1, 3)))) if p is not None]
+    v, w, dt = _draw_motion(rng, cc)
+    # the deployed laser service: n scans while stationary, one while moving; T0 = the
+    # batch stamp (its newest scan), the camera dt after it
+    n_scans = deployed_n_scans(v, w, cc.stationary_scans)
+    # plus one recorded false positive of the real laser identifier, ≥ 1 m from the pallets;
+    # it is a laser-fooling object like the others, so it joins `taken` and the
+    # camera-fooling objects keep clearance_m from it (closer, they would be ONE object
+    # fooling both sensors — outside the target, as for the recorded camera FP below)
+    rec = pools.recorded_laser_fp(rng, n_scans)
+    if rec is not None and all(np.hypot(rec[0][0] - q[0], rec[0][1] - q[1]) >= 1.0
+                               for q in truth_a):
+        taken.append(np.asarray(rec[0], dtype=float))
+    else:
+        rec = None
     fool_c = [p for p in (_place(rng, taken, (1.0, 8.0), (-50, 50), (-35, 35), cc.clearance_m)
                           for _ in range(int(rng.integers(1, 3)))) if p is not None]
-    v, w, dt = _draw_motion(rng, cc)
     t_c = T0 + int(round(dt * 1e9))
     vl = true_cal.vehicle_T_laser_pose
     lasers: list[LaserIdentification] = []
     for p in truth_a:
         d = float(np.hypot(p[0], p[1]))
-        if rng.random() < pools.laser_p_detect(d, p[2]):
-            e, C = pools.laser_error(d, rng)
+        if rng.random() < pools.laser_p_detect(d, p[2], n_scans):
+            e, C = pools.laser_error(d, rng, n_scans)
             # stamped at the scan's first beam, measured when its own beams fired (§5.4)
             lasers.append(laser_id(at_beam_time(p[None, :], vl, v, w, true_cal.laser_model)[0] + e,
                                     C, None, T0))
@@ -436,10 +604,8 @@ def statistical_scene(i: int, cal: Calibration, true_cal: Calibration, pools: Po
         lasers.append(laser_id(at_beam_time(p[None, :], vl, v, w, true_cal.laser_model)[0],
                                pools.fp_laser_cov(rng),
                                None, T0))
-    if pools.laser_fp:  # plus one recorded false positive of the real identifier
-        pose, C = pools.laser_fp[int(rng.integers(len(pools.laser_fp)))]
-        if all(np.hypot(pose[0] - q[0], pose[1] - q[1]) >= 1.0 for q in truth_a):
-            lasers.append(laser_id(pose, C, None, T0))
+    if rec is not None:
+        lasers.append(laser_id(rec[0], rec[1], None, T0))
     cams: list[CameraIdentification] = []
     n_cfp = 0
     tc = at_camera(truth_a, vl, v, w, dt)
@@ -487,7 +653,7 @@ def statistical_scene(i: int, cal: Calibration, true_cal: Calibration, pools: Po
                 break
     fused = fuse(lasers, cams, cal, T0, t_c, odometry=_odometry(v, w, rng, fc), config=fc)
     t = evaluate(fused, truth_a, in_view, cc, tag=f"stat-{i}", cam_found=cam_found,
-                 true_cams=true_cams)
+                 true_cams=true_cams, moving=is_moving(v, w))
     t.camera_fp += n_cfp
     return t
 
@@ -553,12 +719,14 @@ class RenderedRecord:
     tag: str
     cam_found: np.ndarray
     true_cams: list[CameraIdentification | None] = field(default_factory=list)
+    moving: bool | None = None
+    n_scans: int = 1
 
     def evaluate(self, cal: Calibration, cc: CampaignConfig, fc: FusionConfig) -> Tally:
         fused = fuse(self.lasers, self.cams, cal, self.t_l, self.t_c, odometry=self.motion,
                      config=fc)
         t = evaluate(fused, self.truth, self.in_view, cc, tag=self.tag, cam_found=self.cam_found,
-                     true_cams=self.true_cams or None)
+                     true_cams=self.true_cams or None, moving=self.moving)
         t.camera_fp += int(sum(c.accepted for c in self.cams)) - int(self.cam_found.sum())
         return t
 
@@ -573,6 +741,7 @@ def _rendered_inputs(i: int, cal: Calibration, cc: CampaignConfig,
     import pickle
 
     from forksight.sim.capture import capture, ground_truth
+    from forksight.sim.laser import laser_model
     from forksight.sim.rig import Rig
     from forksight.sim.scenarios import random_scenario
 
@@ -580,18 +749,23 @@ def _rendered_inputs(i: int, cal: Calibration, cc: CampaignConfig,
     v, w, dt = _draw_motion(rng, cc)
     sig = np.sqrt(np.diag(cal.laser_T_camera_cov))
     cam_xyzrpy = Rig().camera_xyzrpy + rng.normal(0.0, 1.0, 6) * sig
-    f = cache / f"fusion_s{cc.seed}_{i}.pkl" if cache is not None else None
+    n = deployed_n_scans(v, w, cc.stationary_scans)
+    f = cache / cache_name(cc.seed, i, n) if cache is not None else None
     if f is not None and f.exists():
         import cv2
 
         png, scans, gt = pickle.loads(f.read_bytes())
-        image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-        return rng, (v, w, dt), _Cached(scans, _Render(image)), gt
+        if len(scans) == n:  # never a capture of another scan count
+            image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+            return rng, (v, w, dt), _Cached(scans, _Render(image)), gt
+    # δt is camera − laser *batch* stamp, and a batch is stamped at its newest scan: the
+    # image is taken dt after the last of the n scans (n − 1 periods after the first)
+    lead = (n - 1) * laser_model("sick_s3000").period_s  # random_scenario's laser
     scn = random_scenario(cc.seed * 1_000_003 + i, n_pallets=(0, 2), distance=cc.distance,
                           yaw_deg=cc.yaw_deg, bearing_deg=cc.bearing_deg, distractors=True,
-                          velocity=(v, w), asynchrony_s=dt)
+                          velocity=(v, w), asynchrony_s=dt + lead)
     scn.rig = Rig(camera_xyzrpy=cam_xyzrpy)
-    cap = capture(scn, n_scans=1, image=True)
+    cap = capture(scn, n_scans=n, image=True)
     if cap.render is None:
         raise RuntimeError(f"rendering failed: {cap.image_error}")
     gt = ground_truth(scn, cap)
@@ -602,6 +776,12 @@ def _rendered_inputs(i: int, cal: Calibration, cc: CampaignConfig,
         png = cv2.imencode(".png", cap.render.image)[1].tobytes()  # lossless
         f.write_bytes(pickle.dumps((png, cap.scans, gt)))
     return rng, (v, w, dt), cap, gt
+
+
+def cache_name(seed: int, i: int, n_scans: int) -> str:
+    """Cache file of rendered scene i: keyed by the scan count too (a 1-scan capture of a
+    scene is not its 3-scan capture)."""
+    return f"fusion_s{seed}_{i}_n{n_scans}.pkl"
 
 
 @dataclass
@@ -632,12 +812,15 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
     from services.laser.identifier import identify
 
     rng, (v, w, dt), cap, gt = _rendered_inputs(i, cal, cc, cache)
-    scan = cap.scans[0]
+    n_scans = len(cap.scans)  # what the deployed laser service would use (_rendered_inputs)
+    moving = is_moving(v, w)
+    # the laser batch is stamped at its newest scan (services/laser/service.py)
+    t_l = cap.scans[-1].t_ns
     t_c = int(gt["image"]["t_ns"])
     lasers = identify(cap.scans, cal.pallet_profile)
     cams = camera.identify(cap.render.image)
     motion = _odometry(v, w, rng, fc)
-    fused = fuse(lasers, cams, cal, scan.t_ns, t_c, odometry=motion, config=fc)
+    fused = fuse(lasers, cams, cal, t_l, t_c, odometry=motion, config=fc)
     truth = np.array([[p["laser"]["x"], p["laser"]["y"], p["laser"]["theta"]]
                       for p in gt["pallets"]]).reshape(-1, 3)
     cam_truth = [p.get("camera") or {} for p in gt["pallets"]]
@@ -672,14 +855,14 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
             pools.camera_tp.append((d, [c.peak[0] - sp[0], c.peak[1] - sp[1]], c.covariance,
                                     (c.bbox[2] - c.bbox[0]) / w_exp))
     t = evaluate(fused, truth, in_view, cc, tag=f"rendered-{i}", cam_found=cam_found,
-                 true_cams=true_cams)
+                 true_cams=true_cams, moving=moving)
     for j, c in enumerate(cams):
         if c.accepted and j not in used:
             pools.camera_fp.append(([c.peak[0], c.peak[1]], c.covariance, list(c.bbox)))
             t.camera_fp += 1
     if records is not None:
-        records.append(RenderedRecord(lasers, cams, scan.t_ns, t_c, motion, truth, in_view,
-                                      f"rendered-{i}", cam_found, true_cams))
+        records.append(RenderedRecord(lasers, cams, t_l, t_c, motion, truth, in_view,
+                                      f"rendered-{i}", cam_found, true_cams, moving, n_scans))
     if examples is not None and len(examples) < 4 and any(f.visible for f in fused) and (
             t.confirmed or t.laser_fp):
         examples.append((i, cap.render.image, fused))
@@ -688,15 +871,16 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
     for li in lasers:
         k = _match_truth(li.pose, truth, cc)
         if k < 0:
-            pools.laser_fp.append((li.pose.tolist(), li.covariance))
+            pools.laser_fp.append((li.pose.tolist(), li.covariance, n_scans))
         else:
             e = li.pose - beam_truth[k]
             e[2] = wrap_angle(e[2])
-            pools.laser_tp.append((float(np.hypot(*truth[k, :2])), e.tolist(), li.covariance))
+            pools.laser_tp.append((float(np.hypot(*truth[k, :2])), e.tolist(), li.covariance,
+                                   n_scans))
     for k, p in enumerate(truth):
         if in_view[k] or abs(math.atan2(p[1], p[0])) < math.radians(20):
             found = any(_match_truth(li.pose, truth[k:k + 1], cc) == 0 for li in lasers)
-            pools.laser_recall.append((float(np.hypot(*p[:2])), float(p[2]), found))
+            pools.laser_recall.append((float(np.hypot(*p[:2])), float(p[2]), found, n_scans))
     pools.scenes += 1
     return t
 
@@ -820,6 +1004,15 @@ def pool_honesty(pools: Pools) -> dict[str, Any]:
             out[f"{name}_nees_consistent"] = ok
             out[f"{name}_nees_band95"] = list(band)
             out[f"{name}_error_rms"] = np.sqrt(np.mean(E**2, axis=0)).tolist()
+    for n in sorted({int(it[-1]) for it in pools.laser_tp}):
+        items = [it for it in pools.laser_tp if int(it[-1]) == n]
+        if len(items) >= 5:
+            E = np.array([it[1] for it in items], dtype=float)
+            ok, m, band = nees_consistent(E, np.array([it[2] for it in items], dtype=float))
+            out.setdefault("laser_by_scans", {})[str(n)] = {
+                "n": len(items), "nees_mean": m, "nees_consistent": ok,
+                "nees_band95": list(band),
+                "error_rms": np.sqrt(np.mean(E**2, axis=0)).tolist()}
     return out
 
 
@@ -912,6 +1105,13 @@ def run_campaign(cc: CampaignConfig, pools_path: Path | None = None,
         "pallets_in_envelope": s["pallets_in_envelope"],
         "confirmed_ratio": s["confirmed_ratio"],
         "confirmed_false": s["confirmed_false"],
+        # Wilson 95 % interval and the split by motion state (moving scenes are 1-scan
+        # identifications, stationary ones `stationary_scans`-scan): all tiers pooled
+        "confirmed_ratio_ci95": s["confirmed_ratio_ci95"],
+        **{k: s[k] for k in ("confirmed_ratio_stationary", "confirmed_ratio_stationary_ci95",
+                             "pallets_in_envelope_stationary", "confirmed_ratio_moving",
+                             "confirmed_ratio_moving_ci95", "pallets_in_envelope_moving")},
+        "stationary_scans": cc.stationary_scans,
         "targets": {"confirmed_ratio_min": 0.95, "confirmed_false_max": 0,
                     "envelope": f"{lo}-{hi} m, |yaw| <= {cc.envelope_yaw_deg} deg, face in view"},
         "tiers": {
@@ -929,6 +1129,9 @@ def run_campaign(cc: CampaignConfig, pools_path: Path | None = None,
                   "camera_width_ratio_median": (float(np.median(pools.width_ratios()))
                                                 if pools.width_ratios().size else None),
                   **pool_honesty(pools),
+                  "laser_draws": {state: {"n_scans": n, **pools.laser_pool_use(n)}
+                                  for state, n in (("stationary", cc.stationary_scans),
+                                                   ("moving", 1))},
                   **({"assumed": ASSUMED} if pools.source == "assumed" else {})},
         "config": {"campaign": asdict(cc), "fusion": asdict(fc),
                    "fusion_summary": describe_config(fc), "fit": fit},
@@ -943,6 +1146,59 @@ def run_campaign(cc: CampaignConfig, pools_path: Path | None = None,
 
 def _pct(x: float | None) -> str:
     return "—" if x is None else f"{100 * x:.2f} %"
+
+
+def _ci(ci: list[float] | None) -> str:
+    return "" if not ci else f"[{100 * ci[0]:.1f}–{100 * ci[1]:.1f} %]"
+
+
+def motion_table(res: dict[str, Any], rows: list[tuple[str, dict[str, Any]]]) -> list[str]:
+    """Envelope confirmations by motion state, with Wilson 95 % intervals: stationary
+    requests are identified from ``stationary_scans`` scans, moving ones from one."""
+    n = res.get("stationary_scans", res["config"]["campaign"].get("stationary_scans"))
+    L = [f"## Confirmed ratio by motion state (stationary: {n}-scan identification, as the "
+         "deployed laser service; moving: 1 scan) — Wilson 95 % intervals", "",
+         "| tier | all: confirmed (n) | stationary: confirmed (n) | stationary: laser found "
+         "| stationary: given both | moving: confirmed (n) | moving: laser found "
+         "| moving: given both |", "|---|---|---|---|---|---|---|---|"]
+    for name, t in rows:
+        bm = t.get("by_motion")
+        if not bm:
+            continue
+        cells = [f"{_pct(t['confirmed_ratio'])} {_ci(t.get('confirmed_ratio_ci95'))} "
+                 f"(n={t['pallets_in_envelope']})"]
+        for state in MOTION_STATES:
+            m = bm[state]
+            cells += [f"{_pct(m['confirmed_ratio'])} {_ci(m['confirmed_ratio_ci95'])} "
+                      f"(n={m['pallets_in_envelope']})", _pct(m["laser_found_ratio"]),
+                      f"{_pct(m['confirmed_ratio_given_both'])} (n={m['both_found']})"]
+        L.append(f"| {name} | " + " | ".join(cells) + " |")
+    L += ["", "Where the envelope pallets were lost (default configuration; camera found = "
+          "an accepted peak within max(25 % of the box width, 8 px) of the true pixel):", "",
+          "| tier | state | pallets | laser found | camera found | both missed | only the laser "
+          "missed | only the camera missed | both found, fusion did not confirm |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for name, t in [r for r in rows if " + " not in r[0]]:
+        for state in MOTION_STATES:
+            m = (t.get("by_motion") or {}).get(state)
+            if m and m["pallets_in_envelope"]:
+                x = m["missed"]
+                L.append(f"| {name} | {state} | {m['pallets_in_envelope']} | "
+                         f"{_pct(m['laser_found_ratio'])} | {_pct(m['camera_found_ratio'])} | "
+                         f"{x['laser_and_camera']} | {x['laser_only']} | {x['camera_only']} | "
+                         f"{x['fusion_given_both']} |")
+    bins = [_bin(0.5 * (a + b)) for a, b in zip(DIST_BINS[:-1], DIST_BINS[1:], strict=True)]
+    L += ["", "Confirmed share by distance and motion state (face in view, |yaw| ≤ 30°):", "",
+          "| tier | state | " + " | ".join(f"{b} m" for b in bins) + " |",
+          "|---|---|" + "---|" * len(bins)]
+    for name, t in [r for r in rows if " + " not in r[0]]:  # the default configuration
+        for state in MOTION_STATES:
+            bd = (t.get("by_motion") or {}).get(state, {}).get("by_distance")
+            if bd:
+                L.append(f"| {name} | {state} | " + " | ".join(
+                    f"{_pct(bd[b]['confirmed_ratio'])} (n={bd[b]['pallets']})" if b in bd
+                    else "—" for b in bins) + " |")
+    return L + [""]
 
 
 def markdown_report(res: dict[str, Any]) -> str:
@@ -976,8 +1232,13 @@ def markdown_report(res: dict[str, Any]) -> str:
                  f"{t['laser_false_positives']} | {t['camera_false_positives']} |")
     L += ["", f"Headline (all tiers, default configuration): {res['scenes']} scenes, "
           f"{res['pallets_in_envelope']} pallets in the envelope, confirmed "
-          f"{_pct(res['confirmed_ratio'])}, confirmed false positives "
+          f"{_pct(res['confirmed_ratio'])} {_ci(res.get('confirmed_ratio_ci95'))} — "
+          f"stationary {_pct(res.get('confirmed_ratio_stationary'))} "
+          f"(n={res.get('pallets_in_envelope_stationary')}), moving "
+          f"{_pct(res.get('confirmed_ratio_moving'))} "
+          f"(n={res.get('pallets_in_envelope_moving')}); confirmed false positives "
           f"**{res['confirmed_false']}**.", ""]
+    L += motion_table(res, rows)
     bins = [_bin(0.5 * (a + b)) for a, b in zip(DIST_BINS[:-1], DIST_BINS[1:], strict=True)]
     L += ["## Confirmed share by distance (pallets with the face in view, |yaw| ≤ 30°)", "",
           "| tier | " + " | ".join(f"{b} m" for b in bins) + " |", "|---|" + "---|" * len(bins)]
@@ -1029,6 +1290,16 @@ def markdown_report(res: dict[str, Any]) -> str:
                      f"measured errors {p[f'{n}_nees_mean']:.2f} (95 % band {lo_:.2f}–{hi_:.2f},"
                      f" consistent: {p[f'{n}_nees_consistent']}), error RMS "
                      f"{[round(v, 4) for v in p[f'{n}_error_rms']]}.")
+    for state, u in (p.get("laser_draws") or {}).items():
+        h = (p.get("laser_by_scans") or {}).get(str(u["n_scans"]))
+        L.append(f"\nlaser, {state} scenes ({u['n_scans']}-scan identifications): "
+                 f"{u['true']} true identifications, recall {_pct(u['recall'])} over "
+                 f"{u['recall_samples']} pooled pallets (1–6 m, in view or within 20° of "
+                 "the heading, any occlusion); the statistical tier draws errors from "
+                 f"{u['errors_from']} and recall from {u['recall_from']}" + (
+                     f"; NEES {h['nees_mean']:.2f} (band {h['nees_band95'][0]:.2f}–"
+                     f"{h['nees_band95'][1]:.2f}), error RMS "
+                     f"{[round(v, 4) for v in h['error_rms']]}" if h else "") + ".")
     if p.get("assumed"):
         L.append(f"ASSUMED values: {p['assumed']}")
     return "\n".join(L) + "\n"

@@ -19,3 +19,14 @@ def test_overlay_draws_laser_red_and_camera_blue():
     blue = np.argwhere(np.all(img == BLUE, axis=2))
     assert len(red) > 20 and len(blue) > 20
     assert abs(red[:, 1].mean() - uv[0, 0]) < 60 and abs(blue[:, 1].mean() - uv[0, 0] - 40) < 15
+
+
+def test_motion_chart_needs_the_split(tmp_path):
+    from services.fusion.plot import motion_chart
+
+    m = {"pallets_in_envelope": 10, "confirmed_ratio": 0.8, "confirmed_ratio_ci95": [0.5, 0.95]}
+    tier = {**m, "by_motion": {"stationary": m, "moving": {**m, "confirmed_ratio": None,
+                                                           "confirmed_ratio_ci95": None}}}
+    f = motion_chart({"tiers": {"rendered": tier, "statistical": None}}, tmp_path)
+    assert f is not None and f.stat().st_size > 1000
+    assert motion_chart({"tiers": {"rendered": {"confirmed_ratio": 0.5}}}, tmp_path) is None
