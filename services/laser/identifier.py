@@ -223,36 +223,36 @@ def rear_rows_absent(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     bg = np.where(eg >= 0, model.block[np.maximum(eg, 0)], -1)
     ncol = model.n_columns
     robust = hit & (bs == blk) & (bg == blk) & (blk >= ncol)
-    if var0 is None:
-        srho = cfg.sigma_rho / np.sqrt(prep.n_scans)
-        sphi = float(bearing_sigma(cfg, prep.n_scans))
-        var0 = residual_variance(h, np.full(phi.size, srho), np.full(phi.size, sphi), model)
-    var = var0 + np.where(np.isfinite(fpv), fpv, 0.0)
-    tol = cfg.outlier_sigma * np.sqrt(var) + 0.02
     fin = np.isfinite(rho)
     nb = np.zeros(fin.size, dtype=bool)
     nb[1:-1] = fin[:-2] & fin[2:]
     robust &= fin | ~nb  # an isolated missing return is a dropout, not a see-through
     pred = np.where(hit, h.rho, np.nan)
-    with np.errstate(invalid="ignore"):
-        diff = np.where(fin, rho, np.inf) - pred
-        through = robust & (diff > tol)
-        agree = robust & (np.abs(diff) <= tol)
+    fp_var = np.where(np.isfinite(fpv), fpv, 0.0)
     per_scan = prep.scan_rho is not None and prep.scan_rho.shape[0] > 1
     if per_scan:
         # judge each scan on its own: at a range step the bearing noise moves a beam on and
         # off a rear block from scan to scan, and the mean of a block return and the
         # background then looks like a see-through. A row is there if any scan returned
-        # from it; a beam passes it only if every scan passed it.
+        # from it; a beam passes it only if every scan passed it (at one scan's σ).
         R = prep.scan_rho[:, i0:i1]
-        sphi1 = float(bearing_sigma(cfg, 1))
-        var1 = residual_variance(h, np.full(phi.size, cfg.sigma_rho), np.full(phi.size, sphi1),
-                                 model) + np.where(np.isfinite(fpv), fpv, 0.0)
-        tol1 = cfg.outlier_sigma * np.sqrt(var1) + 0.02
+        var1 = residual_variance(h, np.full(phi.size, cfg.sigma_rho),
+                                 np.full(phi.size, float(bearing_sigma(cfg, 1))), model)
+        tol1 = cfg.outlier_sigma * np.sqrt(var1 + fp_var) + 0.02
         with np.errstate(invalid="ignore"):
             d1 = np.where(np.isfinite(R), R, np.inf) - pred
             agree = robust & np.any(np.abs(d1) <= tol1, axis=0)
-            through = robust & np.all(d1 > tol1, axis=0) & (fin | ~nb)
+            through = robust & np.all(d1 > tol1, axis=0)
+    else:
+        if var0 is None:
+            srho = cfg.sigma_rho / np.sqrt(prep.n_scans)
+            sphi = float(bearing_sigma(cfg, prep.n_scans))
+            var0 = residual_variance(h, np.full(phi.size, srho), np.full(phi.size, sphi), model)
+        tol = cfg.outlier_sigma * np.sqrt(var0 + fp_var) + 0.02
+        with np.errstate(invalid="ignore"):
+            diff = np.where(fin, rho, np.inf) - pred
+            through = robust & (diff > tol)
+            agree = robust & (np.abs(diff) <= tol)
     need = cfg.min_rear_absent_through_multi if per_scan else cfg.min_rear_absent_through
     row = blk // ncol
     stats, absent = [], 0
