@@ -82,6 +82,15 @@ class FusionConfig:
     # campaign's 0.8 m distractor spacing; true pairs are refused only where Δd ≳ D (beyond
     # ~5.5 m). Chosen on seed 1 (see fusion_method.md). None = off (thesis behaviour).
     max_depth_ambiguity_m: float | None = 1.0
+    # The first-order bound above failed once in the worst-case tier (seed 0: an object
+    # 0.81 m in front of a pallet on nearly the same camera ray, confirmed): the twins are
+    # therefore tested on circles from twin_band_start·D to D (twin_band_steps radii), so
+    # that the image itself rules out every object 0.75–1 m away, not only those exactly
+    # D away. Starting at D/2 would refuse true pairs from 3.5 m (σ 3 px camera), inside
+    # the envelope; 0.75 D refuses them from 4.5 m. Objects nearer than 0.75 m to a pallet
+    # on its camera ray stay a stated limit (the campaign keeps objects 0.8 m apart).
+    twin_band_start: float = 0.75
+    twin_band_steps: int = 5
 
     @classmethod
     def thesis(cls, **kw: object) -> FusionConfig:
@@ -207,6 +216,17 @@ def twin_distance(poses: np.ndarray, C_l: np.ndarray, peaks: np.ndarray, C_c: np
     return D.reshape(n, n_dir, m).min(axis=1)
 
 
+def band_twin_distance(poses: np.ndarray, C_l: np.ndarray, peaks: np.ndarray, C_c: np.ndarray,
+                       cal: Calibration, cfg: FusionConfig) -> np.ndarray:
+    """(L, C) ``twin_distance`` minimised over the twin band (twin_band_start·D … D): small
+    = the camera could be seeing an object anywhere in that band around the laser pallet."""
+    assert cfg.max_depth_ambiguity_m is not None
+    radii = cfg.max_depth_ambiguity_m * np.linspace(cfg.twin_band_start, 1.0,
+                                                    max(cfg.twin_band_steps, 1))
+    return np.min([twin_distance(poses, C_l, peaks, C_c, cal, cfg, float(r)) for r in radii],
+                  axis=0)
+
+
 def _motion(odometry: Odometry | Motion | None, cfg: FusionConfig) -> Motion | None:
     if odometry is None or isinstance(odometry, Motion):
         return odometry
@@ -282,8 +302,7 @@ def fuse(laser_ids: list[LaserIdentification], camera_ids: list[CameraIdentifica
             pair_mask = np.abs(np.log(box_w[None, :] / exp_w[:, None])) <= cfg.size_gate
     depth_ok = np.ones(D.shape, dtype=bool)
     if cfg.max_depth_ambiguity_m is not None and cams:
-        depth_ok = twin_distance(poses, proj.cov, peaks, ccov, cal, cfg,
-                                 cfg.max_depth_ambiguity_m) >= cfg.threshold
+        depth_ok = band_twin_distance(poses, proj.cov, peaks, ccov, cal, cfg) >= cfg.threshold
         pair_mask = depth_ok if pair_mask is None else pair_mask & depth_ok
     # The ambiguity rule sees eq. 5.9 alone: an extra gate may veto a pair but never
     # resolve an ambiguity ("better a missed identification than a wrong one").
@@ -312,6 +331,7 @@ def fuse(laser_ids: list[LaserIdentification], camera_ids: list[CameraIdentifica
                 np.any((row < cfg.threshold) & ~pair_mask[i])):
             k_ = int(np.argmin(np.where(row < cfg.threshold, row, np.inf)))
             reason = (f"depth ambiguous: the camera identification also fits an object "
+                      f"{cfg.twin_band_start * cfg.max_depth_ambiguity_m:.2f}–"
                       f"{cfg.max_depth_ambiguity_m:.2f} m away from the laser pallet"
                       if not depth_ok[i, k_]
                       else "camera box size disagrees with the laser distance (size gate)")
