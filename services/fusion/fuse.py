@@ -191,29 +191,32 @@ def depth_ambiguity(poses: np.ndarray, J: np.ndarray, C_l: np.ndarray, C_c: np.n
 
 
 def twin_distance(poses: np.ndarray, C_l: np.ndarray, peaks: np.ndarray, C_c: np.ndarray,
-                  cal: Calibration, cfg: FusionConfig, radius_m: float, n_dir: int = 72
-                  ) -> np.ndarray:
+                  cal: Calibration, cfg: FusionConfig, radius_m: float | np.ndarray,
+                  n_dir: int = 72) -> np.ndarray:
     """(L, C) smallest eq. 5.9 distance between each camera identification and the laser
-    point's "twins": hypothetical objects on the floor ``radius_m`` away from it in n_dir
-    directions (the first along the camera's floor ray, so the nearer/further twins are
-    exact). ∞ for twins behind the camera. Small = the camera could as well be seeing an
-    object that far from the laser's pallet."""
+    point's "twins": hypothetical objects on the floor ``radius_m`` away from it (one
+    radius or several) in n_dir directions (the first along the camera's floor ray, so the
+    nearer/further twins are exact). ∞ for twins behind the camera. Small = the camera
+    could as well be seeing an object that far from the laser's pallet."""
     n, m = len(poses), len(peaks)
     if n == 0 or m == 0:
         return np.full((n, m), np.inf)
+    radii = np.atleast_1d(np.asarray(radius_m, dtype=float))
+    k = radii.size * n_dir
     foot = np.asarray(cal.laser_T_camera, dtype=float)[:2]
     ray = np.arctan2(poses[:, 1] - foot[1], poses[:, 0] - foot[0])
     phi = ray[:, None] + 2.0 * np.pi * np.arange(n_dir)[None, :] / n_dir  # (L, K)
-    twins = poses[:, None, :2] + radius_m * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
-    pts = np.column_stack([twins.reshape(-1, 2), np.full(n * n_dir, reference_height(cal, cfg))])
+    unit = np.stack([np.cos(phi), np.sin(phi)], axis=-1)  # (L, K, 2)
+    twins = poses[:, None, None, :2] + radii[None, :, None, None] * unit[:, None]  # (L, R, K, 2)
+    pts = np.column_stack([twins.reshape(-1, 2), np.full(n * k, reference_height(cal, cfg))])
     pc = laser_to_camera(cal.laser_T_camera, pts)
     ok = pc[:, 2] > cfg.min_depth_m
-    uv = np.zeros((n * n_dir, 2))
+    uv = np.zeros((n * k, 2))
     uv[ok] = project_camera_points(intrinsic_vector(cal.intrinsics), pc[ok])
-    Cl = np.repeat(C_l, n_dir, axis=0)  # the laser's C* carried to its twins (first order)
-    D = mahalanobis_matrix(uv, Cl, peaks, C_c)  # eq. 5.9, (L·K, C)
+    Cl = np.repeat(C_l, k, axis=0)  # the laser's C* carried to its twins (first order)
+    D = mahalanobis_matrix(uv, Cl, peaks, C_c)  # eq. 5.9, (L·R·K, C)
     D[~ok] = np.inf
-    return D.reshape(n, n_dir, m).min(axis=1)
+    return D.reshape(n, k, m).min(axis=1)
 
 
 def band_twin_distance(poses: np.ndarray, C_l: np.ndarray, peaks: np.ndarray, C_c: np.ndarray,
@@ -223,8 +226,7 @@ def band_twin_distance(poses: np.ndarray, C_l: np.ndarray, peaks: np.ndarray, C_
     assert cfg.max_depth_ambiguity_m is not None
     radii = cfg.max_depth_ambiguity_m * np.linspace(cfg.twin_band_start, 1.0,
                                                     max(cfg.twin_band_steps, 1))
-    return np.min([twin_distance(poses, C_l, peaks, C_c, cal, cfg, float(r)) for r in radii],
-                  axis=0)
+    return twin_distance(poses, C_l, peaks, C_c, cal, cfg, radii)
 
 
 def _motion(odometry: Odometry | Motion | None, cfg: FusionConfig) -> Motion | None:
