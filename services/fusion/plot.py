@@ -45,6 +45,16 @@ def draw_fused(image_bgr: np.ndarray, fused: list[FusedIdentification], p: float
     return img
 
 
+def _save(fig: Any, path: Path) -> Path:
+    """Lay out, write (120 dpi) and close a campaign chart."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def campaign_charts(result: dict[str, Any], out_dir: Path) -> list[Path]:
     """Confirmation ratio by distance (each tier) and the eq. 5.9 distance of true pallets."""
     import matplotlib
@@ -69,11 +79,7 @@ def campaign_charts(result: dict[str, Any], out_dir: Path) -> list[Path]:
     ax.set_ylim(0, 1.02)
     ax.legend(fontsize=7)
     ax.set_title("Fusion: confirmed pallets by distance (|yaw| ≤ 30°)")
-    fig.tight_layout()
-    f1 = out_dir / "fusion_confirmed_by_distance.png"
-    fig.savefig(f1, dpi=120)
-    plt.close(fig)
-    files.append(f1)
+    files.append(_save(fig, out_dir / "fusion_confirmed_by_distance.png"))
     f3 = motion_chart(result, out_dir)
     if f3 is not None:
         files.append(f3)
@@ -92,11 +98,7 @@ def campaign_charts(result: dict[str, Any], out_dir: Path) -> list[Path]:
         ax.axvline(3.0, color="r", lw=0.8, ls=":", label="threshold 3")
         ax.set_xlabel("eq. 5.9 distance of true pairs (laser pallet ↔ its camera id)")
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        f2 = out_dir / "fusion_mahalanobis.png"
-        fig.savefig(f2, dpi=120)
-        plt.close(fig)
-        files.append(f2)
+        files.append(_save(fig, out_dir / "fusion_mahalanobis.png"))
     return files
 
 
@@ -130,8 +132,4 @@ def motion_chart(result: dict[str, Any], out_dir: Path) -> Path | None:
     ax.set_ylabel("confirmed share in the envelope")
     ax.set_title("Fusion: confirmed by motion state (Wilson 95 %)")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    f = out_dir / "fusion_confirmed_by_motion.png"
-    fig.savefig(f, dpi=120)
-    plt.close(fig)
-    return f
+    return _save(fig, out_dir / "fusion_confirmed_by_motion.png")
