@@ -18,9 +18,9 @@ from forksight.errors import InputError
 from forksight.formats import LaserScan, write_intrinsics, write_scan, write_scans_jsonl
 from forksight.geometry import Pose2, Pose3
 from forksight.profiles import pallet_profile
-from forksight.sim.laser import simulate_scan
+from forksight.sim.laser import ray_cast, simulate_scan
 from forksight.sim.scenarios import Scenario
-from forksight.sim.scene import Scene
+from forksight.sim.scene import PalletInstance, Scene
 
 # Relative laser reflectivity per kind (diffuse, 0..1): wood and cardboard mid, painted
 # steel and stretch-wrapped loads brighter, fabric dark. Used for the optional intensities.
@@ -185,6 +185,32 @@ def capture(scn: Scenario, n_scans: int = 1, image: bool = True) -> Capture:
     return cap
 
 
+def laser_face_occlusion(scene: Scene, wtl: Pose3, pallet: PalletInstance,
+                         step: float = 0.005, tol: float = 0.01) -> float:
+    """Share of a pallet's fork face (its block faces at the scan-plane height) hidden from
+    the laser by anything nearer: the laser's twin of the camera's ``occluded_fraction``.
+    A point counts as visible when the ray towards it travels at least its distance − tol
+    (a worn block that lets the ray pass is not an occlusion); 1.0 when the scan plane does
+    not cross the face (nothing of it can be seen)."""
+    prof = pallet_profile(pallet.profile)
+    z_lo, z_hi = prof.block_z
+    if not z_lo < float(wtl.t[2]) - pallet.base_z < z_hi:
+        return 1.0
+    segs = prof.front_face_segments()  # (cols, 2, 2) pallet frame
+    n = np.maximum(np.ceil((segs[:, 1, 1] - segs[:, 0, 1]) / step).astype(int), 1)
+    pts = np.concatenate([s[0] + ((np.arange(k) + 0.5) / k)[:, None] * (s[1] - s[0])
+                          for s, k in zip(segs, n, strict=True)])
+    world = pallet.pose.transform_points(pts)
+    o = np.asarray(wtl.t, dtype=float)
+    tgt = np.column_stack([world, np.full(len(world), o[2])])
+    d = tgt - o
+    dist = np.linalg.norm(d, axis=1)
+    hit, _ = ray_cast(scene, np.repeat(o[None, :], len(d), axis=0), d / dist[:, None],
+                      float(dist.max()) + 1.0)
+    seen = np.isnan(hit) | (hit >= dist - tol)
+    return float(1.0 - seen.mean())
+
+
 def ground_truth(scn: Scenario, cap: Capture) -> dict[str, Any]:
     """Pallet poses in the world and in the laser frame (fork-face centre at the scan plane),
     how many beams hit each pallet's face blocks, the camera boxes, distractors and rig."""
@@ -232,6 +258,8 @@ def ground_truth(scn: Scenario, cap: Capture) -> dict[str, Any]:
                 "scan_plane_in_blocks": bool(z_lo < plane_z < z_hi),
                 "laser_block_beams": face_hits,
                 "laser_beams": any_hits,
+                # share of the face blocks hidden from the laser by nearer objects
+                "laser_occluded_fraction": round(laser_face_occlusion(scene, wtl, p), 4),
                 "camera": cam.get(p.id),
             }
         )

@@ -95,6 +95,10 @@ class CampaignConfig:
     separation_trials: int = 400  # per separation in the separation study
     # scans identified per request while stationary (deployed laser service; moving: 1)
     stationary_scans: int = field(default_factory=deployed_stationary_scans)
+    # a pallet whose fork face is hidden from the laser beyond this share (by a pallet or
+    # object in front of it in the scan plane) is outside the envelope, reported apart:
+    # the camera's own visibility rule (forksight.sim.camera: occluded ≤ 0.3)
+    laser_occlusion_max: float = 0.3
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -106,6 +110,8 @@ class Tally:
     pallets: int = 0
     in_envelope: int = 0
     in_envelope_out_of_view: int = 0
+    in_envelope_laser_hidden: int = 0  # camera sees the face, the laser's view is blocked
+    env_laser_hidden_confirmed: int = 0
     env_confirmed: int = 0
     env_laser_found: int = 0
     env_confirmed_given_laser: int = 0
@@ -179,6 +185,8 @@ class Tally:
             "pallets": self.pallets,
             "pallets_in_envelope": self.in_envelope,
             "envelope_out_of_view_excluded": self.in_envelope_out_of_view,
+            "envelope_laser_hidden_excluded": self.in_envelope_laser_hidden,
+            "envelope_laser_hidden_confirmed": self.env_laser_hidden_confirmed,
             "confirmed_ratio": self.env_confirmed / self.in_envelope if self.in_envelope else None,
             "confirmed_ratio_ci95": wilson(self.env_confirmed, self.in_envelope),
             "confirmed_ratio_stationary": motion["stationary"]["confirmed_ratio"],
@@ -257,11 +265,12 @@ def _pair_mhd(f: FusedIdentification, cam: CameraIdentification) -> float | None
 def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.ndarray,
              cc: CampaignConfig, tag: str = "", cam_found: np.ndarray | None = None,
              true_cams: list[CameraIdentification | None] | None = None,
-             moving: bool | None = None) -> Tally:
+             moving: bool | None = None, laser_hidden: np.ndarray | None = None) -> Tally:
     """Score one scene: truth poses (n, 3) in the laser frame at the laser stamp;
     ``cam_found`` marks truths the camera identifier found (to isolate the fusion) and
     ``true_cams`` gives that camera identification, for the true-pair eq. 5.9 statistic;
-    ``moving`` files the envelope pallets under the vehicle's motion state."""
+    ``moving`` files the envelope pallets under the vehicle's motion state;
+    ``laser_hidden`` marks pallets whose face the laser cannot see (counted apart)."""
     t = Tally(scenes=1, pallets=len(truth))
     state = None if moving is None else MOTION_STATES[int(bool(moving))]
     owner = [_match_truth(f.laser.pose, truth, cc) for f in fused]
@@ -292,6 +301,10 @@ def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.nd
         mine = [j for j, k in enumerate(owner) if k == i]
         found = bool(mine)
         conf = any(fused[j].confirmed for j in mine)
+        if in_view[i] and laser_hidden is not None and laser_hidden[i]:
+            t.in_envelope_laser_hidden += int(env)
+            t.env_laser_hidden_confirmed += int(env and conf)
+            continue
         if in_view[i]:
             b = t.by_dist.setdefault(_bin(d), [0, 0, 0])
             b[0] += 1
@@ -721,12 +734,14 @@ class RenderedRecord:
     true_cams: list[CameraIdentification | None] = field(default_factory=list)
     moving: bool | None = None
     n_scans: int = 1
+    laser_hidden: np.ndarray | None = None
 
     def evaluate(self, cal: Calibration, cc: CampaignConfig, fc: FusionConfig) -> Tally:
         fused = fuse(self.lasers, self.cams, cal, self.t_l, self.t_c, odometry=self.motion,
                      config=fc)
         t = evaluate(fused, self.truth, self.in_view, cc, tag=self.tag, cam_found=self.cam_found,
-                     true_cams=self.true_cams or None, moving=self.moving)
+                     true_cams=self.true_cams or None, moving=self.moving,
+                     laser_hidden=self.laser_hidden)
         t.camera_fp += int(sum(c.accepted for c in self.cams)) - int(self.cam_found.sum())
         return t
 
@@ -741,9 +756,7 @@ def _rendered_inputs(i: int, cal: Calibration, cc: CampaignConfig,
     import pickle
 
     from forksight.sim.capture import capture, ground_truth
-    from forksight.sim.laser import laser_model
     from forksight.sim.rig import Rig
-    from forksight.sim.scenarios import random_scenario
 
     rng = np.random.default_rng([cc.seed, 21, i])
     v, w, dt = _draw_motion(rng, cc)
@@ -756,15 +769,12 @@ def _rendered_inputs(i: int, cal: Calibration, cc: CampaignConfig,
 
         png, scans, gt = pickle.loads(f.read_bytes())
         if len(scans) == n:  # never a capture of another scan count
+            if any("laser_occluded_fraction" not in p for p in gt["pallets"]):
+                _add_laser_occlusion(gt, _scenario(i, cc, v, w, dt, n, cam_xyzrpy))
+                f.write_bytes(pickle.dumps((png, scans, gt)))  # truth only: seeded scene
             image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
             return rng, (v, w, dt), _Cached(scans, _Render(image)), gt
-    # δt is camera − laser *batch* stamp, and a batch is stamped at its newest scan: the
-    # image is taken dt after the last of the n scans (n − 1 periods after the first)
-    lead = (n - 1) * laser_model("sick_s3000").period_s  # random_scenario's laser
-    scn = random_scenario(cc.seed * 1_000_003 + i, n_pallets=(0, 2), distance=cc.distance,
-                          yaw_deg=cc.yaw_deg, bearing_deg=cc.bearing_deg, distractors=True,
-                          velocity=(v, w), asynchrony_s=dt + lead)
-    scn.rig = Rig(camera_xyzrpy=cam_xyzrpy)
+    scn = _scenario(i, cc, v, w, dt, n, cam_xyzrpy)
     cap = capture(scn, n_scans=n, image=True)
     if cap.render is None:
         raise RuntimeError(f"rendering failed: {cap.image_error}")
@@ -776,6 +786,32 @@ def _rendered_inputs(i: int, cal: Calibration, cc: CampaignConfig,
         png = cv2.imencode(".png", cap.render.image)[1].tobytes()  # lossless
         f.write_bytes(pickle.dumps((png, cap.scans, gt)))
     return rng, (v, w, dt), cap, gt
+
+
+def _scenario(i: int, cc: CampaignConfig, v: float, w: float, dt: float, n: int,
+              cam_xyzrpy: np.ndarray) -> Any:
+    """The seeded scenario of rendered scene i (cheap: no sensor is simulated)."""
+    from forksight.sim.laser import laser_model
+    from forksight.sim.rig import Rig
+    from forksight.sim.scenarios import random_scenario
+
+    # δt is camera − laser *batch* stamp, and a batch is stamped at its newest scan: the
+    # image is taken dt after the last of the n scans (n − 1 periods after the first)
+    lead = (n - 1) * laser_model("sick_s3000").period_s  # random_scenario's laser
+    scn = random_scenario(cc.seed * 1_000_003 + i, n_pallets=(0, 2), distance=cc.distance,
+                          yaw_deg=cc.yaw_deg, bearing_deg=cc.bearing_deg, distractors=True,
+                          velocity=(v, w), asynchrony_s=dt + lead)
+    scn.rig = Rig(camera_xyzrpy=cam_xyzrpy)
+    return scn
+
+
+def _add_laser_occlusion(gt: dict, scn: Any) -> None:
+    """Fill ``laser_occluded_fraction`` into a cached truth written before it existed."""
+    from forksight.sim.capture import laser_face_occlusion
+
+    wtl = scn.world_T_laser(0.0)
+    for p, q in zip(scn.scene.pallets, gt["pallets"], strict=True):
+        q["laser_occluded_fraction"] = round(laser_face_occlusion(scn.scene, wtl, p), 4)
 
 
 def cache_name(seed: int, i: int, n_scans: int) -> str:
@@ -827,6 +863,8 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
     tcam = at_camera(truth, cal.vehicle_T_laser_pose, v, w, dt)
     fiv = face_in_view(tcam, cal, fc) if len(tcam) else np.zeros(0, dtype=bool)
     in_view = np.array([bool(c.get("visible")) for c in cam_truth], dtype=bool) & fiv
+    hidden = np.array([p["laser_occluded_fraction"] > cc.laser_occlusion_max
+                       for p in gt["pallets"]], dtype=bool)
     # camera ids ↔ truth (accepted ids; peaks already corrected by the camera module)
     used: set[int] = set()
     cam_found = np.zeros(len(truth), dtype=bool)
@@ -855,14 +893,15 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
             pools.camera_tp.append((d, [c.peak[0] - sp[0], c.peak[1] - sp[1]], c.covariance,
                                     (c.bbox[2] - c.bbox[0]) / w_exp))
     t = evaluate(fused, truth, in_view, cc, tag=f"rendered-{i}", cam_found=cam_found,
-                 true_cams=true_cams, moving=moving)
+                 true_cams=true_cams, moving=moving, laser_hidden=hidden)
     for j, c in enumerate(cams):
         if c.accepted and j not in used:
             pools.camera_fp.append(([c.peak[0], c.peak[1]], c.covariance, list(c.bbox)))
             t.camera_fp += 1
     if records is not None:
         records.append(RenderedRecord(lasers, cams, t_l, t_c, motion, truth, in_view,
-                                      f"rendered-{i}", cam_found, true_cams, moving, n_scans))
+                                      f"rendered-{i}", cam_found, true_cams, moving, n_scans,
+                                      hidden))
     if examples is not None and len(examples) < 4 and any(f.visible for f in fused) and (
             t.confirmed or t.laser_fp):
         examples.append((i, cap.render.image, fused))
@@ -877,7 +916,10 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
             e[2] = wrap_angle(e[2])
             pools.laser_tp.append((float(np.hypot(*truth[k, :2])), e.tolist(), li.covariance,
                                    n_scans))
-    for k, p in enumerate(truth):
+    for k, p in enumerate(truth):  # recall of faces the laser can see (the statistical tier
+        # has no occluders: its pallets are all in the laser's view)
+        if hidden[k]:
+            continue
         if in_view[k] or abs(math.atan2(p[1], p[0])) < math.radians(20):
             found = any(_match_truth(li.pose, truth[k:k + 1], cc) == 0 for li in lasers)
             pools.laser_recall.append((float(np.hypot(*p[:2])), float(p[2]), found, n_scans))
@@ -1113,7 +1155,8 @@ def run_campaign(cc: CampaignConfig, pools_path: Path | None = None,
                              "confirmed_ratio_moving_ci95", "pallets_in_envelope_moving")},
         "stationary_scans": cc.stationary_scans,
         "targets": {"confirmed_ratio_min": 0.95, "confirmed_false_max": 0,
-                    "envelope": f"{lo}-{hi} m, |yaw| <= {cc.envelope_yaw_deg} deg, face in view"},
+                    "envelope": f"{lo}-{hi} m, |yaw| <= {cc.envelope_yaw_deg} deg, face in view of "
+                                f"both sensors (occluded <= {cc.laser_occlusion_max:.0%})"},
         "tiers": {
             "rendered": ({"what": "ray-cast scans + rendered images through the real laser and "
                                   "camera identifiers", **rendered.summary(),
@@ -1238,6 +1281,16 @@ def markdown_report(res: dict[str, Any]) -> str:
           f"{_pct(res.get('confirmed_ratio_moving'))} "
           f"(n={res.get('pallets_in_envelope_moving')}); confirmed false positives "
           f"**{res['confirmed_false']}**.", ""]
+    rt = res["tiers"].get("rendered")
+    if rt and rt.get("envelope_laser_hidden_excluded"):
+        L += [f"Not counted in the envelope (rendered tier): "
+              f"{rt['envelope_laser_hidden_excluded']} pallets in 1.5–4 m / ±15° whose face the "
+              f"camera sees but whose face blocks are more than "
+              f"{100 * res['config']['campaign']['laser_occlusion_max']:.0f} % hidden from the "
+              f"laser in the scan plane (ray-cast truth `laser_occluded_fraction`; mostly the "
+              f"second pallet of a two-pallet scene behind the first) — the camera's own "
+              f"visibility rule applied to the laser; "
+              f"{rt['envelope_laser_hidden_confirmed']} of them were confirmed anyway.", ""]
     L += motion_table(res, rows)
     bins = [_bin(0.5 * (a + b)) for a, b in zip(DIST_BINS[:-1], DIST_BINS[1:], strict=True)]
     L += ["## Confirmed share by distance (pallets with the face in view, |yaw| ≤ 30°)", "",
@@ -1295,7 +1348,7 @@ def markdown_report(res: dict[str, Any]) -> str:
         L.append(f"\nlaser, {state} scenes ({u['n_scans']}-scan identifications): "
                  f"{u['true']} true identifications, recall {_pct(u['recall'])} over "
                  f"{u['recall_samples']} pooled pallets (1–6 m, in view or within 20° of "
-                 "the heading, any occlusion); the statistical tier draws errors from "
+                 "the heading, face visible to the laser); the statistical tier draws errors from "
                  f"{u['errors_from']} and recall from {u['recall_from']}" + (
                      f"; NEES {h['nees_mean']:.2f} (band {h['nees_band95'][0]:.2f}–"
                      f"{h['nees_band95'][1]:.2f}), error RMS "

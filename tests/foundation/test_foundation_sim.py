@@ -190,3 +190,23 @@ def test_scene_files_are_bit_identical_for_the_same_seed(tmp_path):
     assert a.keys() == b.keys()
     for key in a:
         assert Path(a[key]).read_bytes() == Path(b[key]).read_bytes(), key
+
+
+def test_laser_face_occlusion_counts_what_hides_the_face() -> None:
+    """Ray-cast truth: 0 for a free face, about the covered share behind a box, 1 when the
+    scan plane misses the blocks."""
+    from forksight.sim.capture import laser_face_occlusion
+
+    wtl = Pose3.from_xyzrpy([0.0, 0.0, 0.06, 0.0, 0.0, 0.0])
+    pal = PalletInstance("p", Pose2(3.0, 0.0, 0.0))
+    sc = Scene()
+    sc.add_pallet(pal)
+    assert laser_face_occlusion(sc, wtl, pal) == 0.0
+    # a box at 1.5 m covering y ∈ [0, 0.3] as seen from the laser: at 3 m that is y ∈
+    # [0, 0.6], i.e. the centre block's left half and the whole left outer block
+    sc.add_box((1.5, 0.15, 0.2), (0.1, 0.3, 0.4))
+    w = np.asarray(pallet_profile("epal").column_widths)  # columns at y = −0.35, 0, 0.35
+    covered = (w[2] + w[1] / 2) / w.sum()
+    assert laser_face_occlusion(sc, wtl, pal) == pytest.approx(covered, abs=0.03)
+    high = Pose3.from_xyzrpy([0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
+    assert laser_face_occlusion(sc, high, pal) == 1.0
