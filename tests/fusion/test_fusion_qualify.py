@@ -30,6 +30,23 @@ def test_evaluate_counts_false_confirmation_and_misses():
     assert s["confirmed_ratio"] == pytest.approx(0.5)
 
 
+def test_evaluate_keeps_laser_hidden_pallets_out_of_the_envelope():
+    """A pallet whose face the laser cannot see is counted apart, not as a laser miss."""
+    cal = default_calibration()
+    cc = CampaignConfig()
+    truth = np.array([[2.5, 0.2, 0.0], [3.5, 0.3, 0.0]])  # the second stands behind the first
+    ids = [laser_id(truth[0], C_L, None)]
+    uv, z = true_pixel(cal, [truth[0, :2], truth[1, :2]])
+    cams = [camera_id(uv[k], z[k], cal, C_C, None) for k in range(2)]
+    fused = fuse(ids, cams, cal, 0, 0)
+    seen = np.array([True, True])
+    t = evaluate(fused, truth, seen, cc, laser_hidden=np.array([False, True]))
+    assert t.in_envelope == 1 and t.env_confirmed == 1 and t.in_envelope_laser_hidden == 1
+    assert t.env_laser_hidden_confirmed == 0 and t.summary()["confirmed_ratio"] == 1.0
+    t2 = evaluate(fused, truth, seen, cc)  # without the truth flag: a laser miss
+    assert t2.in_envelope == 2 and t2.summary()["confirmed_ratio"] == pytest.approx(0.5)
+
+
 def test_statistical_campaign_small(tmp_path):
     res = run_campaign(CampaignConfig(scenes=30, seed=3, separation_trials=10),
                        pools_path=tmp_path / "none.json", with_safety=False)
