@@ -30,6 +30,7 @@ class LaserConfig:
     # --- LMedS segments and break points (Tavernini)
     lmeds_pairs: int = 40
     lmeds_inlier_k: float = 2.5  # inliers: |r| ≤ k · robust scale
+    lmeds_refits: int = 1  # reweighted-LS passes after LMedS (inliers again from the TLS line)
     split_min_points: int = 3
     split_gain: float = 4.0  # split when two lines cut the residual this many times
     split_max_depth: int = 3
@@ -79,7 +80,14 @@ class LaserConfig:
     max_rear_through: int = 0  # beams passing where a rear block row must be (missing rows)
     max_in_free_space: int = 2  # returns inside the pallet's free space (openings)
     rear_shrink_fraction: float = 0.5  # of the wear tolerance: rear hits robust to wear
-    min_rear_absent_through: int = 2  # such beams passing a rear row (none on it)
+    # such beams passing a rear row (none on it). One scan: 1 since session 4 (was 2) — two
+    # EPAL block rows without a front row (or three loose EPAL blocks) seen frontally at
+    # ~4 m are a pallet face in the scan plane, and one beam through the missing rear row
+    # is all one scan shows (4 of 2160 pallet-free single-scan requests over seeds 1–12 were
+    # identified with 2, 0 with 1); it costs ~0.5 % of single-scan identifications (seeds
+    # 41 / 43, 900 requests each: no identification 29 → 33, 25 → 30) and none of the
+    # fusion envelope's (seeds 0 / 1)
+    min_rear_absent_through: int = 1
     # with N ≥ 2 scans judged one by one: a beam that passed the row in *every* scan is
     # not bearing noise at an edge, so one such beam suffices
     min_rear_absent_through_multi: int = 1
@@ -95,6 +103,10 @@ class LaserConfig:
     # break-point split only if one line's χ² (n − 2 dof, at the points' σ) exceeds this
     # quantile: a fixed "RMS > 2σ" kept a block's face and side together in single scans
     split_noise_p: float = 0.90
+    # ... and split when two lines beat one by split_gain OR remove more residual than
+    # this χ²(2) quantile of σ² (the fixed gain never split a long face from a short side
+    # piece; 0.9999 ≈ 0.999 over the ~10 break positions a block cluster offers)
+    split_corner_p: float = 0.9999
     # a segment may also lie this many σ of its own direction (σ⊥ √(12/N) / L) off the
     # face line, but never more than segment_direction_max_deg (a side face is at 90°)
     segment_direction_k: float = 3.5

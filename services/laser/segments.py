@@ -110,44 +110,10 @@ def lmeds_line(
     return c, u, inl, scale
 
 
-def best_break(pts: np.ndarray, min_side: int) -> tuple[int, float, float]:
-    """Index k minimising TLS(pts[:k+1]) + TLS(pts[k:]) (the corner is shared), the
-    two-line cost and the one-line cost, all break positions evaluated at once."""
-    n = len(pts)
-    x, y = pts[:, 0] - pts[:, 0].mean(), pts[:, 1] - pts[:, 1].mean()
-    cs = np.cumsum(np.stack([np.ones(n), x, y, x * x, x * y, y * y]), axis=1)  # prefix sums
-    tot = cs[:, -1]
-
-    def lam(s: np.ndarray) -> np.ndarray:
-        m = s[0]
-        cxx = s[3] - s[1] ** 2 / m
-        cxy = s[4] - s[1] * s[2] / m
-        cyy = s[5] - s[2] ** 2 / m
-        return np.maximum(0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy**2), 0.0)
-
-    ks = np.arange(max(min_side, 2) - 1, n - max(min_side, 2) + 1)
-    if ks.size == 0:
-        return -1, np.inf, float(lam(tot[:, None])[0])
-    pre = cs[:, ks]  # points 0..k
-    suf = tot[:, None] - cs[:, ks - 1]  # points k..n-1 (ks ≥ 1 since min_side ≥ 2)
-    cost = lam(pre) + lam(suf)
-    b = int(np.argmin(cost))
-    return int(ks[b]), float(cost[b]), float(lam(tot[:, None])[0])
-
-
-def _segment(pts: np.ndarray, idx: np.ndarray, c: np.ndarray, u: np.ndarray,
-             inl: np.ndarray, scale: float) -> Segment:
-    if u @ (pts[-1] - pts[0]) < 0:
-        u = -u
-    t = (pts[inl] - c) @ u
-    p0, p1 = c + t.min() * u, c + t.max() * u
-    return Segment(idx[inl], 0.5 * (p0 + p1), u, p0, p1, scale)
-
-
 def _segments_of(P: np.ndarray, gidx: np.ndarray, pid: np.ndarray, off: np.ndarray,
                  n: np.ndarray, c: np.ndarray, u: np.ndarray, inl: np.ndarray,
                  scale: np.ndarray, fin: np.ndarray) -> list[Segment]:
-    """``_segment`` of the pieces ``fin`` at once: direction along the scan, inlier extent
+    """Segments of the pieces ``fin`` at once: direction along the scan, inlier extent
     on the line (segmented min/max), one small object per piece at the end."""
     if fin.size == 0:
         return []
@@ -162,37 +128,6 @@ def _segments_of(P: np.ndarray, gidx: np.ndarray, pid: np.ndarray, off: np.ndarr
     mid = 0.5 * (p0 + p1)
     return [Segment(gidx[off[q]:last[q] + 1][inl[off[q]:last[q] + 1]], mid[q], uf[q], p0[q],
                     p1[q], float(scale[q])) for q in fin]
-
-
-def _trim_ends(inl: np.ndarray, max_run: int = 2) -> tuple[int, int]:
-    """[a, b) without short outlier runs at the cluster ends: mixed pixels sit at edges."""
-    a, b = 0, inl.size
-    while a < b and a < max_run and not inl[a]:
-        a += 1
-    while b > a and inl.size - b < max_run and not inl[b - 1]:
-        b -= 1
-    return a, b
-
-
-def fit_cluster(pts: np.ndarray, idx: np.ndarray, rng: np.random.Generator, cfg, floor: float,
-                depth: int = 0) -> list[Segment]:
-    """Segments of one cluster: LMedS, edge outliers trimmed, and break-point splitting
-    while two lines explain the points much better than one (a block's front and side)."""
-    c, u, inl, scale = lmeds_line(pts, rng, cfg.lmeds_pairs, cfg.lmeds_inlier_k, floor)
-    a, b = _trim_ends(inl)
-    if b - a < len(pts):
-        pts, idx, inl = pts[a:b], idx[a:b], inl[a:b]
-        if len(pts) < 2:
-            return []
-        c, u, inl, scale = lmeds_line(pts, rng, cfg.lmeds_pairs, cfg.lmeds_inlier_k, floor)
-    m = cfg.split_min_points
-    if depth < cfg.split_max_depth and len(pts) >= 2 * m - 1:
-        k, two, one = best_break(pts, m)
-        if k >= 0 and one > cfg.split_gain * two \
-                and one > float(chi2_quantile(cfg.split_noise_p, len(pts) - 2)) * floor**2:
-            return fit_cluster(pts[: k + 1], idx[: k + 1], rng, cfg, floor, depth + 1) + \
-                fit_cluster(pts[k:], idx[k:], rng, cfg, floor, depth + 1)
-    return [_segment(pts, idx, c, u, inl, scale)]
 
 
 def _seg_sums(pid: np.ndarray, k: int, w: np.ndarray, x: np.ndarray, y: np.ndarray
@@ -212,8 +147,8 @@ def _lam_dir(n, sx, sy, sxx, sxy, syy) -> tuple[np.ndarray, np.ndarray]:
 
 
 def batched_lmeds(P: np.ndarray, pid: np.ndarray, off: np.ndarray, n: np.ndarray,
-                  rng: np.random.Generator, n_pairs: int, k: float, floor: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  rng: np.random.Generator, n_pairs: int, k: float, floor: np.ndarray,
+                  refits: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """LMedS lines of many pieces at once. ``P`` (M, 2) are the pieces' points laid out
     contiguously (piece c at off[c]:off[c]+n[c]); every piece gets ``n_pairs`` random pairs,
     all scored in one (M, pairs) array, medians by one segmented sort. Returns centroids
@@ -249,12 +184,22 @@ def batched_lmeds(P: np.ndarray, pid: np.ndarray, off: np.ndarray, n: np.ndarray
     inl = np.abs(rb) <= k * scale[pid]
     few = np.bincount(pid, weights=inl, minlength=K) < 2
     inl |= few[pid]
-    x, y = P[:, 0], P[:, 1]
-    sums = _seg_sums(pid, K, inl.astype(float), x - P[off[pid], 0], y - P[off[pid], 1])
-    _, ang = _lam_dir(*sums)
-    c = np.stack([sums[1], sums[2]], axis=1) / np.maximum(sums[0], 1)[:, None] + P[off]
+    x, y = P[:, 0] - P[off[pid], 0], P[:, 1] - P[off[pid], 1]
+    for it in range(refits + 1):
+        sums = _seg_sums(pid, K, inl.astype(float), x, y)
+        _, ang = _lam_dir(*sums)
+        c = np.stack([sums[1], sums[2]], axis=1) / np.maximum(sums[0], 1)[:, None]
+        if it == refits:
+            break
+        # reweighted LS (Rousseeuw & Leroy): inliers again from the TLS line, at the same
+        # robust scale — a short piece's best pair line can be tilted by one noisy point,
+        # dropping good points that the TLS line of the inliers keeps
+        r = (x - c[pid, 0]) * -np.sin(ang)[pid] + (y - c[pid, 1]) * np.cos(ang)[pid]
+        new = np.abs(r) <= k * scale[pid]
+        keep = np.bincount(pid, weights=new, minlength=K) >= 2
+        inl = np.where(keep[pid], new, inl)
     u = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    return c, u, inl, scale
+    return c + P[off], u, inl, scale
 
 
 def _layout(starts: np.ndarray, stops: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -281,10 +226,15 @@ def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
         P = points[gidx]
         floor = np.bincount(pid, weights=sigma[gidx]) / n
         c1, u1, inl1, scale1 = batched_lmeds(P, pid, off, n, rng, cfg.lmeds_pairs,
-                                             cfg.lmeds_inlier_k, floor)
-        # trim up to two outliers at each end (mixed pixels sit at edges)
+                                             cfg.lmeds_inlier_k, floor, cfg.lmeds_refits)
+        # trim up to two outliers at each end (mixed pixels sit at edges); a longer outlier
+        # run is no mixed pixel but the other leg of a corner (a block's face beside its
+        # side): kept whole for the split test, which cuts it off at the corner
         o0, o1 = ~inl1[off], ~inl1[np.minimum(off + 1, off + n - 1)]
         e0, e1 = ~inl1[off + n - 1], ~inl1[np.maximum(off + n - 2, off)]
+        leg0 = o0 & o1 & ~inl1[np.minimum(off + 2, off + n - 1)] & (n >= 3)
+        leg1 = e0 & e1 & ~inl1[np.maximum(off + n - 3, off)] & (n >= 3)
+        o0, o1, e0, e1 = o0 & ~leg0, o1 & ~leg0, e0 & ~leg1, e1 & ~leg1
         trimmed = o0 | e0
         starts = starts + o0 + (o0 & o1)
         stops = stops - e0 - (e0 & e1)
@@ -303,7 +253,8 @@ def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
             t = np.nonzero(~same)[0]
             nt, offt, pidt, gidxt, _ = _layout(starts[t], stops[t])
             ct, ut, inlt, sct = batched_lmeds(points[gidxt], pidt, offt, nt, rng,
-                                              cfg.lmeds_pairs, cfg.lmeds_inlier_k, floor[t])
+                                              cfg.lmeds_pairs, cfg.lmeds_inlier_k, floor[t],
+                                              cfg.lmeds_refits)
             c[t], u[t], scale[t] = ct, ut, sct
             inl[~same[pid]] = inlt
         split = np.zeros(len(n), dtype=bool)
@@ -329,7 +280,12 @@ def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
             # one line must fail to explain the points at their noise σ (χ², n − 2 dof,
             # eq. 3.4 σ shrinking with the scans averaged): a fixed multiple of σ (RMS > 2σ)
             # kept the face and side of an outer block as one segment in single scans
-            split = np.isfinite(two) & (one > cfg.split_gain * two) & \
+            # ... and two lines must explain it better: by the fixed gain, or by a χ² test
+            # of the residual the second line removes (2 more parameters, at the points' σ;
+            # the fixed gain grows with n, so a long face kept a short side piece)
+            better = (one > cfg.split_gain * two) | (
+                one - two > chi2_quantile(cfg.split_corner_p, 2) * floor**2)
+            split = np.isfinite(two) & better & \
                 (one > chi2_quantile(cfg.split_noise_p, n - 2) * floor**2) & \
                 (n >= 2 * m - 1)
         out.extend(_segments_of(P, gidx, pid, off, n, c, u, inl, scale,

@@ -83,8 +83,9 @@ def test_single_scan_face_and_side_split_while_straight_faces_stay_whole() -> No
 
     cfg = LaserConfig()
     strict = cfg.with_(split_noise_p=1 - 1e-7)
-    assert splits(cfg, _outer_block_1scan) >= 65
-    assert splits(strict, _outer_block_1scan) <= 30
+    n_default = splits(cfg, _outer_block_1scan)
+    assert n_default >= 85
+    assert splits(strict, _outer_block_1scan) <= n_default - 25
     assert splits(cfg, straight) <= 2
 
 
@@ -97,3 +98,32 @@ def test_chi2_table_gives_scipys_quantiles_for_any_dof() -> None:
     for p in (0.5, 0.9, 0.999):
         assert np.array_equal(chi2_quantile(p, dof), chi2.ppf(p, np.maximum(dof, 1)))
     assert float(chi2_quantile(0.9, 10)) == chi2.ppf(0.9, 10)
+
+
+def _yawed_block(seed: int, n_face: int, n_side: int) -> np.ndarray:
+    """A yawed outer block at 2 m, one scan (1 cm noise): face beams and side beams."""
+    face = np.stack([np.full(n_face, 2.0), np.linspace(-0.05, 0.05, n_face)], axis=1)
+    side = np.stack([np.linspace(2.0, 2.0 + 0.025 * n_side, n_side + 1)[1:],
+                     np.full(n_side, 0.05)], axis=1)
+    noise = np.random.default_rng(seed).normal(0, 0.01, (n_face + n_side, 2))
+    return np.vstack([face, side]) + noise
+
+
+def test_corner_with_a_long_side_leg_is_split_not_trimmed() -> None:
+    """The side leaves the face's LMedS line as an outlier run at the cluster end; a run
+    longer than the mixed pixels an edge makes is kept and cut off at the corner (χ²
+    corner test), so the face segment keeps its length and its direction. With 5 + 5
+    beams the previous trimming + gain-only split kept the face in 90 of 200 scans."""
+
+    def faces_ok(n_face: int, n_side: int) -> int:
+        ok = 0
+        sigma = np.full(n_face + n_side, 0.01)
+        for s in range(200):
+            segs = segment_scan(_yawed_block(s, n_face, n_side), sigma, 0.114, LaserConfig(),
+                                np.random.default_rng(s))
+            front = [g for g in segs if abs(g.direction[1]) > np.cos(np.deg2rad(30))]
+            ok += len(front) == 1 and 0.06 < front[0].length < 0.12
+        return ok
+
+    assert faces_ok(5, 5) >= 115
+    assert faces_ok(10, 4) >= 160
