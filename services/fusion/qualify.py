@@ -408,13 +408,17 @@ class Pools:
     laser_recall: list[tuple[float, float, bool, int]] = field(default_factory=list)
     laser_fp: list[tuple[list[float], list[list[float]], int]] = field(default_factory=list)
     # (distance, peak error px, covariance, box width / predicted face width)
-    camera_tp: list[tuple[float, list[float], list[list[float]], float]] = field(
+    # (distance, peak error px, covariance, box width / predicted face width, yaw)
+    camera_tp: list[tuple[float, list[float], list[list[float]], float, float]] = field(
         default_factory=list)
-    camera_recall: list[tuple[float, bool]] = field(default_factory=list)
+    camera_recall: list[tuple[float, bool, float]] = field(default_factory=list)  # (d, found, yaw)
     camera_fp: list[tuple[list[float], list[list[float]], list[float]]] = field(
         default_factory=list)  # (peak, covariance, bbox)
     scenes: int = 0
     source: str = "assumed"
+    # recall is drawn per distance bin AND yaw class (|yaw| up to this, or beyond): recall
+    # falls with the yaw, and the envelope (|yaw| ≤ 15°) must not inherit the 15–30° misses
+    yaw_split_deg: float = 15.0
 
     def __post_init__(self) -> None:
         self._memo: dict[tuple, Any] = {}
@@ -439,7 +443,18 @@ class Pools:
         # captured and identified from ONE scan
         for key, width in (("laser_tp", 4), ("laser_recall", 4), ("laser_fp", 3)):
             d[key] = [list(it) + [1] * (width - len(it)) for it in d.get(key, [])]
+        # camera entries written before the yaw was recorded: yaw unknown (every class)
+        for key, width in (("camera_recall", 3), ("camera_tp", 5)):
+            d[key] = [list(it) + [float("nan")] * (width - len(it)) for it in d.get(key, [])]
         return Pools(**d)
+
+    def _same_yaw(self, items: list, yaw: float, min_n: int = 8) -> list:
+        """(yaw, …) entries of ``yaw``'s class (unknown yaws count in every class); all of
+        them when that class has fewer than ``min_n``."""
+        lim = math.radians(self.yaw_split_deg)
+        inner = abs(yaw) <= lim
+        same = [it for it in items if not np.isfinite(it[0]) or (abs(it[0]) <= lim) == inner]
+        return same if len(same) >= min_n else items
 
     def _by_bin(self, items: list, d: float, min_n: int = 8) -> list:
         b = _bin(d)
@@ -477,11 +492,13 @@ class Pools:
     def laser_p_detect(self, d: float, yaw: float, n_scans: int | None = None) -> float:
         if len(self.laser_recall) >= 20:
             def build() -> float:
-                items = [(it[0], it[2]) for it in self._of_scans(self.laser_recall, n_scans)
-                         if abs(it[1]) <= math.radians(30.0)]
+                yawed = [(it[1], it[0], it[2]) for it in self._of_scans(
+                    self.laser_recall, n_scans) if abs(it[1]) <= math.radians(30.0)]
+                items = [(a, c) for _, a, c in self._same_yaw(yawed, yaw)]
                 return float(np.mean([c for _, c in self._by_bin(items, d)]))
 
-            return self._memo_get(("laser_recall", n_scans, _bin(d)), build)
+            inner = abs(yaw) <= math.radians(self.yaw_split_deg)
+            return self._memo_get(("laser_recall", n_scans, _bin(d), inner), build)
         return float(ASSUMED["laser_recall"])
 
     def recorded_laser_fp(self, rng: np.random.Generator, n_scans: int | None = None
@@ -496,14 +513,19 @@ class Pools:
         it = src[int(rng.integers(len(src)))]
         return it[0], it[1]
 
-    def camera_error(self, d: float, rng: np.random.Generator
+    def camera_error(self, d: float, rng: np.random.Generator, yaw: float = 0.0
                      ) -> tuple[np.ndarray, np.ndarray, float]:
-        """Peak error, its covariance and the box-width ratio of one measured detection."""
+        """Peak error, its covariance and the box-width ratio of one measured detection
+        (same distance bin and yaw class: the peak error grows with the yaw)."""
         if len(self.camera_tp) >= 20:
-            items = self._memo_get(("camera_tp", _bin(d)),
-                                   lambda: self._by_bin(self.camera_tp, d))
-            _, e, c, r = items[int(rng.integers(len(items)))]
-            return np.asarray(e), np.asarray(c), float(r)
+            def build() -> list:
+                yawed = [(it[4] if len(it) > 4 else float("nan"), it) for it in self.camera_tp]
+                return self._by_bin([it for _, it in self._same_yaw(yawed, yaw)], d)
+
+            inner = abs(yaw) <= math.radians(self.yaw_split_deg)
+            items = self._memo_get(("camera_tp", _bin(d), inner), build)
+            it = items[int(rng.integers(len(items)))]
+            return np.asarray(it[1]), np.asarray(it[2]), float(it[3])
         C = np.eye(2) * float(ASSUMED["camera_sigma_px"]) ** 2
         r = float(np.exp(rng.normal(0.0, float(ASSUMED["camera_width_ratio_log_sigma"]))))
         return rng.multivariate_normal(np.zeros(2), C), C, r
@@ -521,10 +543,15 @@ class Pools:
         q = float(np.quantile(np.abs(np.log(r / med)), 0.995))
         return med, max(0.15, 1.25 * q)
 
-    def camera_p_detect(self, d: float) -> float:
+    def camera_p_detect(self, d: float, yaw: float = 0.0) -> float:
         if len(self.camera_recall) >= 20:
-            return self._memo_get(("camera_recall", _bin(d)), lambda: float(np.mean(
-                [c for _, c in self._by_bin([(a, c) for a, c in self.camera_recall], d)])))
+            def build() -> float:
+                yawed = [(it[2], it[0], it[1]) for it in self.camera_recall]
+                items = [(a, c) for _, a, c in self._same_yaw(yawed, yaw)]
+                return float(np.mean([c for _, c in self._by_bin(items, d)]))
+
+            inner = abs(yaw) <= math.radians(self.yaw_split_deg)
+            return self._memo_get(("camera_recall", _bin(d), inner), build)
         return float(ASSUMED["camera_recall"])
 
     def fp_laser_cov(self, rng: np.random.Generator) -> np.ndarray:
@@ -627,10 +654,10 @@ def statistical_scene(i: int, cal: Calibration, true_cal: Calibration, pools: Po
     true_cams: list[CameraIdentification | None] = [None] * len(tc)
     for k, (p, vis) in enumerate(zip(tc, in_view, strict=True)):
         d = float(np.hypot(p[0], p[1]))
-        if vis and rng.random() < pools.camera_p_detect(d):
+        if vis and rng.random() < pools.camera_p_detect(d, float(p[2])):
             cam_found[k] = True
             uv, z = true_pixel(true_cal, [p[:2]], reference_height(true_cal, fc))
-            e, C, r = pools.camera_error(d, rng)
+            e, C, r = pools.camera_error(d, rng, float(p[2]))
             w_exp = float(expected_face_width_px(p[None, :], true_cal, fc)[0])
             r *= w_exp / (true_cal.intrinsics.K[0, 0] * 0.8 / z[0])  # yawed face → narrower
             cams.append(camera_id(uv[0] + e, z[0], true_cal, C, None, t_c, width_ratio=r))
@@ -883,7 +910,7 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
             if c.accepted and j not in used and dd < bd:
                 best, bd = j, dd
         d = float(np.hypot(*truth[k, :2]))
-        pools.camera_recall.append((d, best >= 0))
+        pools.camera_recall.append((d, best >= 0, float(truth[k, 2])))
         if best >= 0:
             used.add(best)
             cam_found[k] = True
@@ -891,7 +918,7 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
             true_cams[k] = c
             w_exp = float(expected_face_width_px(tcam[k:k + 1], cal, fc)[0])
             pools.camera_tp.append((d, [c.peak[0] - sp[0], c.peak[1] - sp[1]], c.covariance,
-                                    (c.bbox[2] - c.bbox[0]) / w_exp))
+                                    (c.bbox[2] - c.bbox[0]) / w_exp, float(truth[k, 2])))
     t = evaluate(fused, truth, in_view, cc, tag=f"rendered-{i}", cam_found=cam_found,
                  true_cams=true_cams, moving=moving, laser_hidden=hidden)
     for j, c in enumerate(cams):
@@ -1172,6 +1199,7 @@ def run_campaign(cc: CampaignConfig, pools_path: Path | None = None,
                   "camera_width_ratio_median": (float(np.median(pools.width_ratios()))
                                                 if pools.width_ratios().size else None),
                   **pool_honesty(pools),
+                  "yaw_split_deg": pools.yaw_split_deg,
                   "laser_draws": {state: {"n_scans": n, **pools.laser_pool_use(n)}
                                   for state, n in (("stationary", cc.stationary_scans),
                                                    ("moving", 1))},
@@ -1348,7 +1376,9 @@ def markdown_report(res: dict[str, Any]) -> str:
         L.append(f"\nlaser, {state} scenes ({u['n_scans']}-scan identifications): "
                  f"{u['true']} true identifications, recall {_pct(u['recall'])} over "
                  f"{u['recall_samples']} pooled pallets (1–6 m, in view or within 20° of "
-                 "the heading, face visible to the laser); the statistical tier draws errors from "
+                 "the heading, face visible to the laser; drawn by distance bin and yaw "
+                 f"class, |yaw| ≤ {p.get('yaw_split_deg', 15.0):g}° or beyond); the "
+                 "statistical tier draws errors from "
                  f"{u['errors_from']} and recall from {u['recall_from']}" + (
                      f"; NEES {h['nees_mean']:.2f} (band {h['nees_band95'][0]:.2f}–"
                      f"{h['nees_band95'][1]:.2f}), error RMS "

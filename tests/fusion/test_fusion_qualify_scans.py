@@ -229,3 +229,26 @@ def test_camera_fooling_objects_keep_clear_of_the_recorded_laser_false_positive(
     run_statistical(cc, pools, cal, FusionConfig())
     assert len(seen) > 100
     assert min(seen) > cc.clearance_m - 0.25
+
+
+def test_recall_is_drawn_from_the_pallets_own_yaw_class():
+    """Envelope pallets (|yaw| ≤ 15°) must not inherit the misses of 15–30° yaw."""
+    from services.fusion.qualify import Pools
+
+    p = Pools(source="rendered")
+    for d in np.linspace(2.0, 4.0, 40):
+        p.laser_recall.append((float(d), 0.05, True, 1))  # small yaw: found
+        p.laser_recall.append((float(d), 0.45, False, 1))  # 26°: missed
+        p.camera_recall.append((float(d), True, 0.05))
+        p.camera_recall.append((float(d), False, -0.45))
+    assert p.laser_p_detect(3.0, 0.1, 1) == 1.0 and p.laser_p_detect(3.0, 0.4, 1) == 0.0
+    assert p.camera_p_detect(3.0, -0.1) == 1.0 and p.camera_p_detect(3.0, 0.3) == 0.0
+    legacy = Pools(source="rendered", camera_recall=[[float(d), True] + [float("nan")]
+                                                      for d in np.linspace(2, 4, 30)])
+    assert legacy.camera_p_detect(3.0, 0.4) == 1.0  # unknown yaw: every class
+    for d in np.linspace(2.0, 4.0, 40):  # peak errors: 0 px at small yaw, 20 px at 26°
+        p.camera_tp.append((float(d), [0.0, 0.0], np.eye(2).tolist(), 1.0, 0.05))
+        p.camera_tp.append((float(d), [20.0, 0.0], np.eye(2).tolist(), 1.0, 0.45))
+    rng = np.random.default_rng(0)
+    assert all(p.camera_error(3.0, rng, 0.1)[0][0] == 0.0 for _ in range(20))
+    assert all(p.camera_error(3.0, rng, -0.4)[0][0] == 20.0 for _ in range(20))
