@@ -26,7 +26,13 @@ import numpy as np  # noqa: E402
 
 from forksight.uncertainty import nees, nees_band  # noqa: E402
 from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config  # noqa: E402
-from services.camera.evaluate import EvalConfig, _iou, _match, _render  # noqa: E402
+from services.camera.evaluate import (  # noqa: E402
+    EvalConfig,
+    _iou,
+    _render,
+    condition_key,
+    score_image,
+)
 from services.camera.identifier import CameraIdentifier, DetectorConfig  # noqa: E402
 
 CACHE = Path("var/camera_ctl_env")
@@ -74,36 +80,25 @@ def run(idf: CameraIdentifier, n_pos: int, n_neg: int, pos_base: int = POS_BASE,
         out = idf.identify_debug(gray)
         idents = [d for d, _ in out]
         dbg = {d.id: g for d, g in out}
-        key = ("low_light" if cond.get("low_light")
-               else "backlight" if cond.get("backlight") else "normal")
-        used = set()
-        for t in truths:
-            from services.camera.train import fully_visible
-
-            m = _match(idents, t)
-            if m is not None:
-                used.add(m.id)
-            if not fully_visible(t) or not (ecfg.distance[0] <= t.distance <= ecfg.distance[1]) \
-                    or abs(np.degrees(t.yaw)) > ecfg.yaw_deg[1] + 1e-6:
-                continue
+        key = condition_key(cond)
+        faces, fp = score_image(idents, truths, ecfg)  # the evaluation's counting
+        fp_pos += fp
+        for f in faces:
+            t, m = f.truth, f.match
             near = [d for d in idents if _iou(d.bbox, t.bbox) > 0.1]
             row = {"seed": pos_base + i, "cond": key, "d": round(t.distance, 3),
                    "yaw_deg": round(float(np.degrees(t.yaw)), 2), "bbox": list(t.bbox),
                    "center": list(t.face_center_px), "matched": m is not None,
-                   "near": [(round(d.score, 3), d.accepted, d.reason) for d in near]}
+                   "near": [(round(d.score, 3), d.accepted, d.reason) for d in near],
+                   "good": f.good}
             if m is not None:
-                e = np.array(m.peak) - np.array(t.face_center_px)
-                row.update({"err": e.tolist(), "peak": list(m.peak), "det_bbox": list(m.bbox),
-                            "raw_peak": list(dbg[m.id]["raw_peak"]),
-                            "std": list(dbg[m.id]["std"]),
-                            "component": dbg[m.id].get("component"),
-                            "cov": m.covariance, "score": m.score})
-                errors.append(e)
+                row.update({"err": f.error.tolist(), "peak": list(m.peak),
+                            "det_bbox": list(m.bbox), "raw_peak": list(dbg[m.id]["raw_peak"]),
+                            "std": list(dbg[m.id]["std"]), "cov": m.covariance,
+                            "score": m.score})
+                errors.append(f.error)
                 covs.append(np.array(m.covariance))
-            row["good"] = bool(m is not None and np.hypot(*row["err"]) <= ecfg.max_error_px)
             rows.append(row)
-        fp_pos += sum(1 for d in idents if d.accepted and d.id not in used
-                      and not any(_iou(d.bbox, t.bbox) > 0.1 for t in truths))
     neg_scores = []
     fa = 0
     for i in range(n_neg):

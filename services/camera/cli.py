@@ -96,6 +96,9 @@ def train_camera(
                                       help="Share of low-light training images."),
     p_backlight: float = typer.Option(0.15, "--p-backlight",
                                       help="Share of backlit training images."),
+    camera: Path = typer.Option(DEFAULT_CAMERA_YAML, "--camera",
+                                help="Camera YAML whose pallet_detector settings (denoising, "
+                                "fusion, rejection) the model is trained and calibrated for."),
 ) -> None:
     """Train the HOG root filter on simulated images and fit its calibration."""
     import time
@@ -121,11 +124,14 @@ def train_camera(
         raise InputError("--p-low-light/--p-backlight: shares in [0, 1] with sum ≤ 1")
     # The detector settings of the camera YAML (low-light denoising, fusion, rejection) are
     # used in training and calibration too, so the fitted values belong to that pipeline.
-    _, det = load_camera_config(DEFAULT_CAMERA_YAML)
-    keep = ("low_light_mean", "low_light_blur", "fusion_octaves", "level_margin", "max_shift",
+    _, det = load_camera_config(camera)
+    keep = ("low_light_mean", "low_light_blur", "noise_blur_k", "noise_blur_min",
+            "noise_blur_max", "fusion_octaves", "level_margin", "max_shift",
             "max_ellipse", "ellipse_p", "nms_overlap", "per_octave", "min_scale", "image_scale")
     base = {k: getattr(det, k) for k in keep}
     cfg.low_light_mean, cfg.low_light_blur = det.low_light_mean, det.low_light_blur
+    cfg.noise_blur_k, cfg.noise_blur_min = det.noise_blur_k, det.noise_blur_min
+    cfg.noise_blur_max = det.noise_blur_max
     t0 = time.perf_counter()
     c0 = time.process_time()
     renderer = T.cached(T.sim_renderer(cfg.distance, cfg.yaw_deg, p_low_light=cfg.p_low_light,

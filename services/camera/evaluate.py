@@ -70,6 +70,50 @@ def _match(idents: list[CameraIdentification], truth: Any) -> CameraIdentificati
     return None if best is None else best[1]
 
 
+def condition_key(cond: dict[str, Any]) -> str:
+    return ("low_light" if cond.get("low_light")
+            else "backlight" if cond.get("backlight") else "normal")
+
+
+@dataclass
+class FaceResult:
+    """One counted pallet face (inside the envelope): its best accepted identification."""
+
+    truth: Any
+    match: CameraIdentification | None
+    error: np.ndarray | None  # peak − true face centre (px)
+    good: bool  # accepted with the peak within max_error_px
+
+
+def score_image(idents: list[CameraIdentification], truths: list[Any], cfg: EvalConfig
+                ) -> tuple[list[FaceResult], int]:
+    """The evaluation's counting for one pallet image, shared by ``evaluate``, the
+    calibration's control statistics (train.calibrate) and benchmarks/camera_control.py,
+    so that control numbers predict the held-out ones: fully visible faces inside the
+    envelope are counted; an accepted identification matches a face when it overlaps it by
+    IoU ≥ 0.3 (the one with the peak closest to the face centre); a face is good when its
+    match lies within ``max_error_px``. Faces outside the envelope only claim their match.
+    Returns the counted faces and the accepted identifications on nothing (IoU ≤ 0.1 with
+    every face, partly visible ones included)."""
+    used = set()
+    faces: list[FaceResult] = []
+    for t in truths:
+        if not fully_visible(t):
+            continue
+        m = _match(idents, t)
+        if m is not None:
+            used.add(m.id)
+        if not (cfg.distance[0] <= t.distance <= cfg.distance[1]) or \
+                abs(np.degrees(t.yaw)) > cfg.yaw_deg[1] + 1e-6:
+            continue
+        e = None if m is None else np.array(m.peak) - np.array(t.face_center_px)
+        good = e is not None and float(np.hypot(*e)) <= cfg.max_error_px
+        faces.append(FaceResult(t, m, e, good))
+    fp = sum(1 for d in idents if d.accepted and d.id not in used
+             and not any(_iou(d.bbox, t.bbox) > 0.1 for t in truths))
+    return faces, fp
+
+
 def _iou(a: tuple, b: tuple) -> float:
     iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
     ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
@@ -131,52 +175,44 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
     fp_pos_images = 0
     frames: list[np.ndarray] = []
     examples: dict[str, Any] = {}
-    misses: list[dict[str, Any]] = []
+    misses: list[dict[str, Any]] = []  # counted faces without an accepted identification
+    off_target: list[dict[str, Any]] = []  # accepted, but the peak > max_error_px off
     for i in range(cfg.positives):
         seed = cfg.seed + i
         img, truths, cond = _render(seed, False, cfg.distance, cfg.yaw_deg)
         if len(frames) < cfg.timing_frames:
             frames.append(img)
         idents = idf.identify(img, image_id=f"eval-{seed}")
-        used = set()
-        key = ("low_light" if cond.get("low_light")
-               else "backlight" if cond.get("backlight") else "normal")
-        good = 0
-        n_here = 0
-        for t in truths:
-            if not fully_visible(t):
-                continue
-            if not (cfg.distance[0] <= t.distance <= cfg.distance[1]) or \
-                    abs(np.degrees(t.yaw)) > cfg.yaw_deg[1] + 1e-6:
-                # Mark overlapping detections as belonging to a pallet, count nothing.
-                m = _match(idents, t)
-                if m is not None:
-                    used.add(m.id)
-                continue
-            n_here += 1
+        key = condition_key(cond)
+        faces, fp = score_image(idents, truths, cfg)
+        n_here = len(faces)
+        good = sum(f.good for f in faces)
+        fp_pos_images += fp
+        for f in faces:
             pallets += 1
             by_cond[key][0] += 1
-            m = _match(idents, t)
-            if m is not None:
-                used.add(m.id)
-                e = np.array(m.peak) - np.array(t.face_center_px)
-                if float(np.hypot(*e)) <= cfg.max_error_px:
-                    accepted += 1
-                    by_cond[key][1] += 1
-                    good += 1
-                errors.append(e)
-                covs.append(np.array(m.covariance))
-            elif len(misses) < 20:
+            if f.match is not None:
+                errors.append(f.error)
+                covs.append(np.array(f.match.covariance))
+            if f.good:
+                accepted += 1
+                by_cond[key][1] += 1
+            if f.match is not None and not f.good and len(off_target) < 20:
+                off_target.append({"seed": seed, "distance": round(f.truth.distance, 2),
+                                   "yaw_deg": round(float(np.degrees(f.truth.yaw)), 1),
+                                   "conditions": cond, "error_px": [round(float(v), 1)
+                                                                    for v in f.error]})
+            if f.match is None and len(misses) < 20:
+                t = f.truth
                 misses.append({"seed": seed, "distance": round(t.distance, 2),
                                "yaw_deg": round(float(np.degrees(t.yaw)), 1), "conditions": cond,
                                "detections": [(round(d.score, 2), d.accepted, d.reason)
                                               for d in idents if _iou(d.bbox, t.bbox) > 0.1]})
-        # accepted detections on nothing: false positives in pallet images (for the report)
-        for d in idents:
-            if d.accepted and d.id not in used and \
-                    not any(_iou(d.bbox, t.bbox) > 0.1 for t in truths):
-                fp_pos_images += 1
         if draw_dir is not None:
+            if "_rejected_fp_pallet_image" not in examples and any(
+                    not d.accepted and not any(_iou(d.bbox, t.bbox) > 0.1 for t in truths)
+                    for d in idents):  # fallback example when clutter images give none
+                examples["_rejected_fp_pallet_image"] = (img, idents)
             if key != "normal" and good and key not in examples:
                 examples[key] = (img, idents)
             if n_here >= 2 and good >= 2 and "two_pallets" not in examples:
@@ -207,7 +243,7 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
             "negative_images_with_rejected_detections": neg["rejected_images"],
             "negative_max_score_median": (float(np.median(neg["scores"]))
                                           if neg["scores"] else None),
-            "misses": misses,
+            "misses": misses, "accepted_off_target": off_target,
         }
         if len(E):
             vals = nees(E, C)
@@ -247,6 +283,9 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
             if checkpoint is not None:
                 checkpoint(summary())
     out = summary()
+    fallback = examples.pop("_rejected_fp_pallet_image", None)
+    if fallback is not None and "rejected_false_positive" not in examples:
+        examples["rejected_false_positive"] = fallback  # rejected box on no pallet
     if draw_dir is not None:
         draw_dir.mkdir(parents=True, exist_ok=True)
         for name, (img, idents) in examples.items():

@@ -256,6 +256,37 @@ def denoise_low_light(gray: np.ndarray, mean_below: float | None, sigma: float) 
     return cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sigma)
 
 
+_IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+
+
+def estimate_noise(gray: np.ndarray) -> float:
+    """σ of the additive sensor noise (grey levels), Immerkær 1996 ("Fast noise variance
+    estimation"): the 3×3 kernel (difference of two Laplacians) cancels locally linear image
+    structure, so σ = √(π/2)/6 · mean|I ∗ N| over the interior. An observable of the frame
+    itself (no simulator condition): low-light frames measure 6–13, all others ≤ 4.5 on the
+    control set (docs/qualification/camera_training.md)."""
+    full = np.asarray(gray, dtype=np.float32)
+    if full.shape[0] < 3 or full.shape[1] < 3:
+        return 0.0
+    r = cv2.filter2D(full, cv2.CV_32F, _IMMERKAER, borderType=cv2.BORDER_REFLECT)
+    return float(np.sqrt(np.pi / 2.0) / 6.0 * np.abs(r[1:-1, 1:-1]).mean())
+
+
+def denoise_by_noise(gray: np.ndarray, k: float | None, min_noise: float,
+                     max_sigma: float) -> np.ndarray:
+    """Denoising chosen by the measured noise (``estimate_noise``), not by a lighting flag:
+    HOG's block normalisation is gain-invariant, so what fails in a dark frame is the
+    signal-to-noise ratio. A frame whose noise σ̂ ≥ ``min_noise`` grey levels is smoothed with
+    a Gaussian of min(k·σ̂, ``max_sigma``) px (white noise falls ∝ 1/σ_blur), the same step in
+    training and detection. ``k`` None = off."""
+    if k is None or k <= 0:
+        return gray
+    sn = estimate_noise(gray)
+    if sn < min_noise:
+        return gray
+    return cv2.GaussianBlur(np.asarray(gray, np.float32), (0, 0), min(k * sn, max_sigma))
+
+
 def to_gray(image: np.ndarray) -> np.ndarray:
     if image.ndim == 2:
         return image.astype(np.float32)

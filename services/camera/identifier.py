@@ -17,6 +17,7 @@ from forksight.errors import InputError
 from forksight.messages import CameraIdentification
 from services.camera.correction import PeakCorrection
 from services.camera.hog import (
+    denoise_by_noise,
     denoise_low_light,
     mirror_features,
     plane_pyramid,
@@ -63,6 +64,9 @@ class DetectorConfig:
     # level_margin): decoupled from the detection threshold, so raising the threshold against
     # clutter does not also thin out the eq. 3.2 product (and broaden every accepted map).
     level_threshold: float | None = None
+    # Optional relative inclusion (None = off): a level enters the product only when its
+    # in-box maximum also reaches the detection's own score − level_relative.
+    level_relative: float | None = None
     max_detections: int = 10
     correction: dict[str, float] | None = None  # eq. 5.10 {k_w, k_h}
     cov_scale: tuple[float, float] | None = None  # eq. 3.3 σ → honest σ (fitted)
@@ -74,6 +78,11 @@ class DetectorConfig:
     # trained with the same step, so it is on by default.
     low_light_mean: float | None = 36.0
     low_light_blur: float = 2.0
+    # Noise-driven denoising (hog.denoise_by_noise), replaces the mean-grey rule when set:
+    # frames whose measured noise σ̂ ≥ noise_blur_min are smoothed with min(k·σ̂, max) px.
+    noise_blur_k: float | None = None
+    noise_blur_min: float = 5.0
+    noise_blur_max: float = 5.0
     # Appearance-based horizontal offset of the peak (services/camera/offset.py), applied
     # before eq. 5.10 when the model carries a fitted regressor; False = eq. 5.10 only.
     offset_regressor: bool = True
@@ -232,6 +241,8 @@ class CameraIdentifier:
         occ = (0.5 * (top + bottom), 0.5 * (left + right))
         subs = []
         thr = self.level_threshold
+        if self.config.level_relative is not None:
+            thr = max(thr, det.score - self.config.level_relative)
         for s, m in zip(scales, maps, strict=True):
             if m.size == 0 or abs(np.log2(s / det.scale)) > self.config.fusion_octaves + 1e-9:
                 continue
@@ -255,8 +266,7 @@ class CameraIdentifier:
         ``debug`` adds each detection's feature window (offset-regressor training)."""
         if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim not in (2, 3):
             raise InputError("image: expected an HxW or HxWx3 uint8 array")
-        gray = denoise_low_light(to_gray(image_bgr), self.config.low_light_mean,
-                                 self.config.low_light_blur)
+        gray = preprocess(to_gray(image_bgr), self.config)
         v_off = 0
         if self.config.roi is not None:
             v0, v1 = self.config.roi
@@ -300,6 +310,16 @@ class CameraIdentifier:
                 dbg["window"] = win
             out.append((ident, dbg))
         return out
+
+
+def preprocess(gray: np.ndarray, cfg: Any) -> np.ndarray:
+    """The denoising step before the pyramid, identical in training and detection (``cfg``:
+    a DetectorConfig or TrainConfig): by measured noise when ``noise_blur_k`` is set, else by
+    the mean grey level (``low_light_mean``)."""
+    k = getattr(cfg, "noise_blur_k", None)
+    if k is not None:
+        return denoise_by_noise(gray, k, cfg.noise_blur_min, cfg.noise_blur_max)
+    return denoise_low_light(gray, cfg.low_light_mean, cfg.low_light_blur)
 
 
 def draw_identifications(image_bgr: np.ndarray, idents: list[CameraIdentification],

@@ -24,7 +24,6 @@ import numpy as np
 from services.camera.hog import (
     MIRROR_CHANNELS,
     Level,
-    denoise_low_light,
     feature_pyramid,
     mirror_features,
     pyramid_scales,
@@ -103,6 +102,9 @@ class TrainConfig:
     thr_quantile: float = 0.10  # … but at most this quantile of the control pallet scores
     low_light_mean: float | None = None  # the detector's low-light denoising, also in training
     low_light_blur: float = 2.0
+    noise_blur_k: float | None = None  # the detector's noise-driven denoising (identifier.py)
+    noise_blur_min: float = 5.0
+    noise_blur_max: float = 5.0
     image_scale: float = 1.0
     min_scale: float = 0.15
     per_octave: int = 10
@@ -455,7 +457,9 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
 
     def pyr(s: Sample) -> list[Level]:
         sc = pyramid_scales(s.gray.shape, cfg.min_scale, cfg.image_scale, cfg.per_octave, fshape)
-        g = denoise_low_light(s.gray.astype(np.float32), cfg.low_light_mean, cfg.low_light_blur)
+        from services.camera.identifier import preprocess
+
+        g = preprocess(s.gray.astype(np.float32), cfg)
         return feature_pyramid(g, sc, 8, cfg.per_octave)
 
     def mirror_rows(X: np.ndarray) -> np.ndarray:
@@ -588,18 +592,21 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
               offset_renderer: Renderer | None = None) -> dict[str, Any]:
     """Fit, on control images (seeds never used for the filter nor for evaluation), the
     detection threshold, the eq. 5.10 correction and the σ scale of the eq. 3.3 covariance,
-    and measure precision/recall there (the training report's held-out set).
+    then run the calibrated detector on the control pallet images and count exactly like
+    ``forksight eval camera`` (``control_statistics``), so that the report predicts the
+    held-out evaluation. The pallet images are split: A (even index) fits the offset
+    regressor and eq. 5.10, B (odd) the σ scale; the report gives both splits.
 
     Threshold: ``thr_margin`` above the best accepted detection on the control clutter
     images (a margin for the tail of a larger unseen set), but at most the ``thr_quantile``
     quantile of the matched pallet scores (recall wins when they conflict).
     Offset regressor (``cfg.offset_regressor``, services/camera/offset.py): ridge fit of the
     horizontal true-centre offset from the detection window, on the matched control
-    detections plus those on the filter-training pallet images (``offset_renderer``, same
+    detections of split A plus those on the filter-training pallet images (``offset_renderer``, same
     seeds as train_filter's positives) — the yaw-dependent part eq. 5.10 cannot represent.
     Correction: least squares of (regressed) peak → true face centre (eq. 5.10).
-    σ scale: per axis a² = mean((e² − floor²)/σ²) of the corrected peak error, so that the
-    mean NEES is ≈ 2 on the control set (the eq. 3.3 σ is a score-map spread, not a pixel
+    σ scale: per axis a² = mean((e² − floor²)/σ²) of the corrected peak error on split B,
+    so that the mean NEES is ≈ 2 there (the eq. 3.3 σ is a score-map spread, not a pixel
     error; the thesis uses it for rejection, fusion needs it in pixels).
     """
     from services.camera.correction import fit_correction
@@ -638,10 +645,13 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
     q = float(np.quantile(scores, cfg.thr_quantile)) if scores else 0.0
     thr = float(min(neg_max + cfg.thr_margin, q))
     final = ident(thr)
-    rows, fp = [], 0
-    for s, out in zip(pos, outs, strict=True):
-        r, f = _match_control([(i, d) for i, d in out if i.score > thr], s)
-        rows += r
+    # Splits of the control pallet images: A (even index) fits the positional corrections
+    # (offset regressor with the training images, eq. 5.10), B (odd) fits the σ scale, so
+    # the NEES reported on A and the recall reported on B are not in-sample for those fits.
+    rows, rows_b, fp = [], [], 0
+    for i, (s, out) in enumerate(zip(pos, outs, strict=True)):
+        r, f = _match_control([(i_, d) for i_, d in out if i_.score > thr], s)
+        (rows if i % 2 == 0 else rows_b).extend(r)
         fp += f
     reg = None
     n_reg = n_reg_train = 0
@@ -667,51 +677,129 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
         else:
             log(f"offset regressor: only {len(fit_rows)} windows, not fitted")
     fp_neg = sum(v > thr for a in neg_acc_img for v in a)
-    n_faces = int(sum(len(s.boxes) for s in pos))
-    if not rows:  # a useless filter: keep neutral calibration values and say so
-        log("calibration: WARNING no control pallet was accepted; neutral calibration")
-        rows = [(thr, (0.0, 0.0), (1.0, 1.0), (0.0, 0.0, 1.0, 1.0), (0.0, 0.0), 0.0, None)]
-        tp_real = 0
-    else:
-        tp_real = len(rows)
-    peaks = np.array([r[1] for r in rows], dtype=float)
-    stds = np.array([r[2] for r in rows])
-    bboxes = np.array([r[3] for r in rows])
-    targets = np.array([r[4] for r in rows])
-    if reg is not None:  # the regressed offset comes first, eq. 5.10 on what remains
-        peaks[:, 0] += np.array([reg.predict(r[6]) for r in rows]) * (bboxes[:, 2] - bboxes[:, 0])
-    corr = fit_correction(peaks, bboxes, targets)
-    w = bboxes[:, 2] - bboxes[:, 0]
-    h = bboxes[:, 3] - bboxes[:, 1]
-    e = targets - (peaks + np.c_[corr.k_w * w, corr.k_h * h])
+
+    def arrays(rs: list) -> tuple[np.ndarray, ...]:
+        peaks = np.array([r[1] for r in rs], dtype=float).reshape(-1, 2)
+        stds = np.array([r[2] for r in rs], dtype=float).reshape(-1, 2)
+        bboxes = np.array([r[3] for r in rs], dtype=float).reshape(-1, 4)
+        targets = np.array([r[4] for r in rs], dtype=float).reshape(-1, 2)
+        if reg is not None and len(rs):  # the regressed offset first, eq. 5.10 on the rest
+            peaks[:, 0] += (np.array([reg.predict(r[6]) for r in rs])
+                            * (bboxes[:, 2] - bboxes[:, 0]))
+        return peaks, stds, bboxes, targets
+
+    from services.camera.correction import PeakCorrection
+
     floor = 0.5
-    a = np.sqrt(np.maximum(np.mean((e**2 - floor**2) / np.maximum(stds, 1e-6) ** 2, axis=0), 1e-6))
-    if tp_real == 0:
+    if rows:
+        peaks, _, bboxes, targets = arrays(rows)
+        corr = fit_correction(peaks, bboxes, targets)
+    else:
+        log("calibration: WARNING no control pallet was accepted; neutral calibration")
+        corr = PeakCorrection(0.0, 0.0)
+    cov_rows = rows_b if len(rows_b) >= 10 else rows + rows_b
+    if cov_rows:
+        peaks, stds, bboxes, targets = arrays(cov_rows)
+        w = bboxes[:, 2] - bboxes[:, 0]
+        h = bboxes[:, 3] - bboxes[:, 1]
+        e = targets - (peaks + np.c_[corr.k_w * w, corr.k_h * h])
+        a = np.sqrt(np.maximum(np.mean((e**2 - floor**2) / np.maximum(stds, 1e-6) ** 2,
+                                       axis=0), 1e-6))
+    else:
         a = np.ones(2)
-    err = np.hypot(e[:, 0], e[:, 1])
-    tp = tp_real
     info = {
         "threshold": thr, "level_threshold": level_thr,
         "correction": corr.to_dict(), "cov_scale": [float(a[0]), float(a[1])],
         "cov_floor_px": floor,
         **({"offset_regressor": {**reg.to_dict(), "windows": n_reg, "from_training_images":
                                  n_reg_train}} if reg is not None else {}),
-        "control": {
-            "images": len(pos), "clutter_images": len(neg), "faces": n_faces,
-            "accepted": tp, "recall": tp / max(n_faces, 1),
-            "false_accepted_pallet_images": int(fp), "false_accepted_clutter_images": int(fp_neg),
-            "precision": tp / max(tp + fp + fp_neg, 1),
-            "score_q02": q, "clutter_max_accepted_score_probe": float(neg_max),
-            "peak_error_px_median": float(np.median(err)),
-            "peak_within_10px": float(np.mean(err <= 10.0)),
-            "scenario_seeds": [CONTROL_SEED_BASE + cfg.seed * 10_000,
-                               CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + len(neg) - 1],
-        },
     }
+    # Control statistics with the fitted pipeline, counted exactly like the evaluation
+    # (evaluate.score_image: envelope, IoU ≥ 0.3 match, corrected peak ≤ 10 px).
+    stats = control_statistics(filt, info, base, cfg, pos, [i % 2 for i in range(len(pos))])
+    n_faces = int(sum(len(s.boxes) for s in pos))
+    info["control"] = {
+        "images": len(pos), "clutter_images": len(neg), "faces_visible": n_faces,
+        **stats,
+        "false_accepted_clutter_images": int(fp_neg),
+        "score_q02": q, "clutter_max_accepted_score_probe": float(neg_max),
+        "calibration_fit_rows": {"positional_A": len(rows), "cov_scale_B": len(rows_b)},
+        "scenario_seeds": [CONTROL_SEED_BASE + cfg.seed * 10_000,
+                           CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + len(neg) - 1],
+    }
+    c = info["control"]
     log(f"calibration: threshold {thr:.3f}, k_w {corr.k_w:.3f}, k_h {corr.k_h:.3f}, "
-        f"σ scale {a[0]:.3f}/{a[1]:.3f}; control recall {info['control']['recall']:.3f}, "
-        f"precision {info['control']['precision']:.3f}, median error {np.median(err):.1f} px")
+        f"σ scale {a[0]:.3f}/{a[1]:.3f}; control (eval counting) accepted ≤ 10 px "
+        f"{c['accepted']}/{c['pallets']} (split B {c['split_B']['accepted']}/"
+        f"{c['split_B']['pallets']}), false accepts {fp} + {fp_neg}, NEES A "
+        f"{c['split_A']['nees_mean']}")
     return info
+
+
+def _truths(s: Sample) -> list[Any]:
+    """Evaluation-style truth records of a Sample (partly visible faces as not visible)."""
+    from types import SimpleNamespace
+
+    out = [SimpleNamespace(bbox=tuple(map(float, b)), face_center_px=tuple(map(float, c)),
+                           distance=float(d), yaw=float(y), visible=True)
+           for b, c, d, y in zip(s.boxes, s.centers, s.distances, s.yaws, strict=True)]
+    out += [SimpleNamespace(bbox=tuple(map(float, b)), face_center_px=(0.0, 0.0),
+                            distance=0.0, yaw=0.0, visible=False)
+            for b in s.conditions.get("_ignore_boxes", [])]
+    return out
+
+
+def control_statistics(filt: RootFilter, info: dict[str, Any], base: dict[str, Any] | None,
+                       cfg: TrainConfig, pos: list[Sample], split: list[int]
+                       ) -> dict[str, Any]:
+    """Run the calibrated detector on the control pallet images and count like
+    ``forksight eval camera`` (all images and per split; ``split`` 0 = A, 1 = B)."""
+    from services.camera.evaluate import EvalConfig, condition_key, score_image
+    from services.camera.identifier import CameraIdentifier, DetectorConfig
+    from services.camera.model import RootFilter as _RF
+
+    meta = {**filt.meta, **info}
+    f2 = _RF(filt.weights, filt.bias, filt.object_cells, filt.cell, meta)
+    idf = CameraIdentifier(f2, DetectorConfig(**{
+        "image_scale": cfg.image_scale, "min_scale": cfg.min_scale,
+        "per_octave": cfg.per_octave, **(base or {})}))
+    ecfg = EvalConfig()
+    acc: dict[str, Any] = {k: {"pallets": 0, "accepted": 0, "E": [], "C": []}
+                           for k in ("all", "A", "B")}
+    by: dict[str, list[int]] = {}
+    fp = 0
+    for s, sp in zip(pos, split, strict=True):
+        faces, f = score_image(idf.identify(s.gray), _truths(s), ecfg)
+        fp += f
+        b = by.setdefault(condition_key(s.conditions), [0, 0])
+        for face in faces:
+            b[0] += 1
+            b[1] += face.good
+            for k in ("all", "AB"[sp]):
+                acc[k]["pallets"] += 1
+                acc[k]["accepted"] += face.good
+                if face.match is not None:
+                    acc[k]["E"].append(face.error)
+                    acc[k]["C"].append(np.array(face.match.covariance))
+
+    def summ(d: dict[str, Any]) -> dict[str, Any]:
+        from forksight.uncertainty import nees, nees_band
+
+        E = np.array(d["E"]).reshape(-1, 2)
+        C = np.array(d["C"]).reshape(-1, 2, 2)
+        v = nees(E, C) if len(E) else np.zeros(0)
+        err = np.hypot(E[:, 0], E[:, 1]) if len(E) else np.zeros(0)
+        return {"pallets": d["pallets"], "accepted": d["accepted"],
+                "accepted_ratio": d["accepted"] / max(d["pallets"], 1), "matched": int(len(E)),
+                "peak_error_px_median": float(np.median(err)) if len(err) else None,
+                "nees_mean": float(v.mean()) if len(v) else None,
+                "nees_band_95": list(nees_band(len(E), 2)) if len(E) else None}
+
+    out = summ(acc["all"])
+    out.update({"split_A": summ(acc["A"]), "split_B": summ(acc["B"]),
+                "by_condition": {k: {"pallets": v[0], "accepted": v[1]} for k, v in by.items()},
+                "false_accepted_pallet_images": int(fp)})
+    return out
 
 
 def training_report(meta: dict[str, Any]) -> str:
@@ -749,16 +837,31 @@ def training_report(meta: dict[str, Any]) -> str:
         f"Time: {t.get('cpu_seconds_total', float('nan')):.0f} s CPU (single thread), "
         f"{t['seconds_total']:.0f} s wall on the shared machine, rendering included "
         f"(rendering the filter-training images alone: {t['seconds_render']:.0f} s wall).", "",
-        "## Held-out control set (detection level, full post-processing)", "",
+        "## Control set (full calibrated pipeline, counted like `forksight eval camera`)", "",
+        "Fully visible faces inside 1.5–4 m / ±15° count; a face is accepted when an accepted",
+        "identification overlaps it by IoU ≥ 0.3 with the corrected peak ≤ 10 px from the true",
+        "face centre (`evaluate.score_image`, the evaluation's own code). Split A (even-index",
+        "images) fits the offset regressor and eq. 5.10, split B (odd) the σ scale.", "",
         "| quantity | value |", "|---|---|",
-        f"| control pallet images / faces | {c['images']} / {c['faces']} |",
+        f"| control pallet images / counted faces | {c['images']} / {c['pallets']} |",
         f"| clutter images | {c['clutter_images']} |",
-        f"| recall (accepted, box ≥ 50 % on the face) | {c['recall']:.3f} |",
-        f"| precision | {c['precision']:.3f} |",
+        f"| accepted ≤ 10 px, all | {c['accepted']}/{c['pallets']} = "
+        f"{100 * c['accepted_ratio']:.1f} % |",
+        f"| accepted ≤ 10 px, split B (not used for the positional fits) | "
+        f"{c['split_B']['accepted']}/{c['split_B']['pallets']} = "
+        f"{100 * c['split_B']['accepted_ratio']:.1f} % |",
+        "| by condition (accepted/faces) | " + ", ".join(
+            f"{k} {v['accepted']}/{v['pallets']}" for k, v in sorted(c["by_condition"].items()))
+        + " |",
         f"| false accepts in pallet / clutter images | {c['false_accepted_pallet_images']} / "
         f"{c['false_accepted_clutter_images']} |",
-        f"| median peak error after correction (px) | {c['peak_error_px_median']:.1f} |",
-        f"| share with peak ≤ 10 px | {c['peak_within_10px']:.3f} |", "",
+        "| median peak error of the matched faces (px) | "
+        + (f"{c['peak_error_px_median']:.1f} |" if c["peak_error_px_median"] is not None
+           else "— |"),
+        "| NEES mean, split A (not used for the σ scale) | " + (
+            f"{c['split_A']['nees_mean']:.2f} (χ² 95 % band "
+            f"{c['split_A']['nees_band_95'][0]:.2f}–{c['split_A']['nees_band_95'][1]:.2f}) |"
+            if c["split_A"]["nees_mean"] is not None else "— (no matched face) |"), "",
         "## Fitted on the control set", "",
         f"- detection threshold {meta['threshold']:.3f} = min(best accepted clutter score at "
         f"the probe threshold + {cfgd.get('thr_margin', 0.02)}, "

@@ -79,3 +79,21 @@ def test_level_inclusion_is_decoupled_from_the_detection_threshold(idf):
     same = [d for d in hi if d.bbox == best.bbox]
     assert len(same) == 1
     assert same[0].peak == best.peak and same[0].covariance == best.covariance
+
+
+def test_relative_level_inclusion_only_removes_levels(idf):
+    """``level_relative`` (an experiment knob, off by default): a huge margin changes
+    nothing, a small one multiplies fewer level maps into the eq. 3.2 product."""
+    import dataclasses
+
+    img, _, _ = _render(EVAL_SEED_MIN + 90_000, False, (1.5, 4.0), (-15.0, 15.0))
+    base = idf.identify_debug(img)
+    assert base
+    wide = CameraIdentifier(idf.filt, dataclasses.replace(idf.config, level_relative=100.0))
+    narrow = CameraIdentifier(idf.filt, dataclasses.replace(idf.config, level_relative=0.5))
+    w, n = wide.identify_debug(img), narrow.identify_debug(img)
+    assert [d.peak for d, _ in w] == [d.peak for d, _ in base]
+    lv_base = [g["levels"] for _, g in base]
+    lv_n = [g["levels"] for _, g in n]
+    assert all(a <= b for a, b in zip(lv_n, lv_base, strict=True))
+    assert sum(lv_n) < sum(lv_base)

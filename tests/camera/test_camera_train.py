@@ -43,7 +43,7 @@ def test_calibration_runs_and_is_deterministic(synth):
     from services.camera.train import calibrate
 
     filt, _ = train_filter(synth, TrainConfig(seed=0, **TINY))
-    cfg = TrainConfig(seed=0, n_control_images=48, n_control_neg_images=4,
+    cfg = TrainConfig(seed=0, n_control_images=64, n_control_neg_images=4,
                       **{k: v for k, v in TINY.items() if k in ("min_scale", "per_octave")})
     base = dict(max_ellipse=10.0, max_shift=1.0, low_light_mean=None)
     a = calibrate(filt, synth, cfg, base=base)
@@ -52,5 +52,10 @@ def test_calibration_runs_and_is_deterministic(synth):
     c = a["control"]
     assert a["threshold"] == min(c["clutter_max_accepted_score_probe"] + cfg.thr_margin,
                                  c["score_q02"])
-    assert c["accepted"] >= 20, c
+    # control statistics are the evaluation's counting (evaluate.score_image), per split
+    assert c["pallets"] == 64 == c["split_A"]["pallets"] + c["split_B"]["pallets"]
+    assert c["matched"] >= 20, c
+    assert c["accepted"] <= c["matched"]
+    assert c["accepted"] == c["split_A"]["accepted"] + c["split_B"]["accepted"]
+    assert c["calibration_fit_rows"]["cov_scale_B"] > 0
     assert "offset_regressor" in a and a["offset_regressor"]["windows"] >= 20
