@@ -1102,7 +1102,10 @@ def variant_configs(fc: FusionConfig) -> dict[str, Any]:
 def describe_config(fc: FusionConfig) -> str:
     gates = []
     if fc.max_depth_ambiguity_m is not None:
-        gates.append(f"twin rule ({fc.max_depth_ambiguity_m} m)")
+        d = fc.max_depth_ambiguity_m
+        gates.append(f"twin rule ({fc.twin_band_start * d:.2f}–{d:.2f} m)"
+                     if fc.twin_band_steps > 1 and fc.twin_band_start < 1.0
+                     else f"twin rule ({d} m)")
     if fc.size_gate is not None:
         gates.append(f"size gate ratio {fc.size_ratio:.3f}, |ln| ≤ {fc.size_gate:.3f}")
     return f"eq. 5.9 < {fc.threshold:g} + ambiguity rule" + (
