@@ -448,12 +448,15 @@ class Pools:
             d[key] = [list(it) + [float("nan")] * (width - len(it)) for it in d.get(key, [])]
         return Pools(**d)
 
+    def _inner(self, yaw: float) -> bool:
+        """The yaw class: |yaw| ≤ yaw_split_deg (the envelope's) or beyond."""
+        return abs(yaw) <= math.radians(self.yaw_split_deg)
+
     def _same_yaw(self, items: list, yaw: float, min_n: int = 8) -> list:
         """(yaw, …) entries of ``yaw``'s class (unknown yaws count in every class); all of
         them when that class has fewer than ``min_n``."""
-        lim = math.radians(self.yaw_split_deg)
-        inner = abs(yaw) <= lim
-        same = [it for it in items if not np.isfinite(it[0]) or (abs(it[0]) <= lim) == inner]
+        inner = self._inner(yaw)
+        same = [it for it in items if not np.isfinite(it[0]) or self._inner(it[0]) == inner]
         return same if len(same) >= min_n else items
 
     def _by_bin(self, items: list, d: float, min_n: int = 8) -> list:
@@ -497,8 +500,7 @@ class Pools:
                 items = [(a, c) for _, a, c in self._same_yaw(yawed, yaw)]
                 return float(np.mean([c for _, c in self._by_bin(items, d)]))
 
-            inner = abs(yaw) <= math.radians(self.yaw_split_deg)
-            return self._memo_get(("laser_recall", n_scans, _bin(d), inner), build)
+            return self._memo_get(("laser_recall", n_scans, _bin(d), self._inner(yaw)), build)
         return float(ASSUMED["laser_recall"])
 
     def recorded_laser_fp(self, rng: np.random.Generator, n_scans: int | None = None
@@ -522,8 +524,7 @@ class Pools:
                 yawed = [(it[4] if len(it) > 4 else float("nan"), it) for it in self.camera_tp]
                 return self._by_bin([it for _, it in self._same_yaw(yawed, yaw)], d)
 
-            inner = abs(yaw) <= math.radians(self.yaw_split_deg)
-            items = self._memo_get(("camera_tp", _bin(d), inner), build)
+            items = self._memo_get(("camera_tp", _bin(d), self._inner(yaw)), build)
             it = items[int(rng.integers(len(items)))]
             return np.asarray(it[1]), np.asarray(it[2]), float(it[3])
         C = np.eye(2) * float(ASSUMED["camera_sigma_px"]) ** 2
@@ -550,8 +551,7 @@ class Pools:
                 items = [(a, c) for _, a, c in self._same_yaw(yawed, yaw)]
                 return float(np.mean([c for _, c in self._by_bin(items, d)]))
 
-            inner = abs(yaw) <= math.radians(self.yaw_split_deg)
-            return self._memo_get(("camera_recall", _bin(d), inner), build)
+            return self._memo_get(("camera_recall", _bin(d), self._inner(yaw)), build)
         return float(ASSUMED["camera_recall"])
 
     def fp_laser_cov(self, rng: np.random.Generator) -> np.ndarray:
