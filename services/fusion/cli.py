@@ -43,6 +43,10 @@ def qualify_fusion(
     stationary_scans: int | None = typer.Option(None, help="Scans identified per request "
                                                 "while the vehicle stands still (moving: 1); "
                                                 "default: laser.scans of deploy/agv.yaml."),
+    calibration: str = typer.Option("deploy/calibration/agv0.yaml", help="Calibration file "
+                                    "whose covariance the simulated vehicles' calibrations "
+                                    "have (the deployed one by default); 'stand-in' = the "
+                                    "uncorrelated 0.2°/4 mm default_calibration()."),
 ) -> None:
     """Confirmation rate in the 1.5–4 m / ±15° envelope and confirmed false positives."""
     from dataclasses import replace
@@ -75,6 +79,9 @@ def qualify_fusion(
         raise InputError(f"--fit-pools: {fit_pools}: no such file")
     if fit_pools is not None and pools.resolve() == fit_pools.resolve():
         raise InputError("--fit-pools: must differ from --pools (fit on a disjoint seed)")
+    cal_path: Path | None = None if calibration == "stand-in" else Path(calibration)
+    if cal_path is not None and not cal_path.is_file():
+        raise InputError(f"--calibration: {cal_path}: no such file")
     if prerender_only:
         from services.fusion.qualify import prerender
 
@@ -86,7 +93,8 @@ def qualify_fusion(
     res = run_campaign(cc, pools_path=pools, with_safety=not no_safety,
                        progress=lambda s: err.log(s), examples=examples,
                        camera_model=camera_model, cache=cache, fc=fc,
-                       safety_recompute=safety_recompute, fit_pools_path=fit_pools)
+                       safety_recompute=safety_recompute, fit_pools_path=fit_pools,
+                       calibration=cal_path)
     if plots is not None:
         import cv2
 

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from calibration.file import Calibration, default_calibration
+from calibration.file import Calibration, default_calibration, load_calibration
 from forksight.formats import CameraIntrinsics
 from forksight.geometry import Pose2, wrap_angle
 from forksight.messages import CameraIdentification, FusedIdentification, LaserIdentification
@@ -47,6 +47,12 @@ from services.fusion.synthetic import camera_id, floor_point, laser_id, true_pix
 DIST_BINS = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.01)
 T0 = 1_767_225_600 * 1_000_000_000
 DEPLOY_YAML = Path(__file__).resolve().parents[2] / "deploy" / "agv.yaml"
+# what the deployed fusion service uses: the calibration pipeline's output for the simulated rig
+DEPLOYED_CALIBRATION = DEPLOY_YAML.parent / "calibration" / "agv0.yaml"
+# How far a vehicle's true camera mount differs from the drawing (x y z, roll pitch yaw of
+# Rig.camera_xyzrpy): the renderer's truth. Fixed, so cached renders stay valid whatever
+# calibration covariance the campaign believes.
+MOUNT_SIGMA = np.array([0.004, 0.004, 0.004, *np.deg2rad([0.2, 0.2, 0.2])])
 # services/laser/service.py: the vehicle counts as moving when |v| or |ω| of the odometry
 # exceeds this; then it identifies from the newest scan alone (merging scans swept while
 # moving would smear the shape), otherwise from the last `laser.scans` scans (thesis §3.3)
@@ -572,6 +578,36 @@ class Pools:
 # --------------------------------------------------------------------------- statistical
 
 
+def campaign_calibration(path: Path | None = DEPLOYED_CALIBRATION) -> Calibration:
+    """The rig's nominal mounting with the uncertainty the calibration pipeline reports for
+    it: the full 6×6 laser→camera covariance and the intrinsics' σ of ``path`` (the deployed
+    file: 16 board pairs, consistent over 50 seeds in docs/calibration/consistency.md).
+
+    None → ``default_calibration()``'s stand-in, 0.2° and 4 mm per axis, uncorrelated. That
+    stand-in projects to about twice the pipeline's pixel σ in front of the vehicle: the
+    pipeline's rotation and translation errors are correlated the way a board held 1.2–2.8 m
+    ahead constrains them, so points where pallets stand are projected well.
+    """
+    cal = default_calibration()
+    if path is None:
+        return cal
+    dep = load_calibration(path)
+    intr = replace(cal.intrinsics, K_std=dep.intrinsics.K_std, D_std=dep.intrinsics.D_std)
+    return replace(cal, laser_T_camera_cov=dep.laser_T_camera_cov, intrinsics=intr,
+                   source={**cal.source, "covariance": str(path)})
+
+
+def believed_calibration(cal: Calibration, true_camera_xyzrpy: np.ndarray,
+                         rng: np.random.Generator) -> Calibration:
+    """What a vehicle whose true camera mount is ``true_camera_xyzrpy`` (Rig convention)
+    believes after calibrating it: the truth plus an error drawn from ``cal``'s covariance."""
+    from forksight.sim.rig import Rig
+
+    true_lc = Rig(camera_xyzrpy=np.asarray(true_camera_xyzrpy, dtype=float)
+                  ).laser_T_camera.as_xyzrpy()
+    return _perturbed_calibration(replace(cal, laser_T_camera=true_lc), rng)
+
+
 def _perturbed_calibration(cal: Calibration, rng: np.random.Generator) -> Calibration:
     """A vehicle whose true mounting/optics differ from the file by its stated covariance."""
     xyz = rng.multivariate_normal(cal.laser_T_camera, cal.laser_T_camera_cov)
@@ -762,15 +798,30 @@ class RenderedRecord:
     moving: bool | None = None
     n_scans: int = 1
     laser_hidden: np.ndarray | None = None
+    cal: Calibration | None = None  # the scene's vehicle calibration (None: the campaign's)
 
     def evaluate(self, cal: Calibration, cc: CampaignConfig, fc: FusionConfig) -> Tally:
-        fused = fuse(self.lasers, self.cams, cal, self.t_l, self.t_c, odometry=self.motion,
-                     config=fc)
+        fused = fuse(self.lasers, self.cams, self.cal or cal, self.t_l, self.t_c,
+                     odometry=self.motion, config=fc)
         t = evaluate(fused, self.truth, self.in_view, cc, tag=self.tag, cam_found=self.cam_found,
                      true_cams=self.true_cams or None, moving=self.moving,
                      laser_hidden=self.laser_hidden)
         t.camera_fp += int(sum(c.accepted for c in self.cams)) - int(self.cam_found.sum())
         return t
+
+
+def _scene_draws(rng: np.random.Generator, cc: CampaignConfig
+                 ) -> tuple[float, float, float, np.ndarray]:
+    """Rendered scene's motion (v, ω, δt) and its vehicle's true camera mount."""
+    from forksight.sim.rig import Rig
+
+    v, w, dt = _draw_motion(rng, cc)
+    return v, w, dt, Rig().camera_xyzrpy + rng.normal(0.0, 1.0, 6) * MOUNT_SIGMA
+
+
+def true_camera_mount(i: int, cc: CampaignConfig) -> np.ndarray:
+    """The true camera mount of rendered scene i (replays _rendered_inputs' draws)."""
+    return _scene_draws(np.random.default_rng([cc.seed, 21, i]), cc)[3]
 
 
 def _rendered_inputs(i: int, cal: Calibration, cc: CampaignConfig,
@@ -783,12 +834,9 @@ def _rendered_inputs(i: int, cal: Calibration, cc: CampaignConfig,
     import pickle
 
     from forksight.sim.capture import capture, ground_truth
-    from forksight.sim.rig import Rig
 
     rng = np.random.default_rng([cc.seed, 21, i])
-    v, w, dt = _draw_motion(rng, cc)
-    sig = np.sqrt(np.diag(cal.laser_T_camera_cov))
-    cam_xyzrpy = Rig().camera_xyzrpy + rng.normal(0.0, 1.0, 6) * sig
+    v, w, dt, cam_xyzrpy = _scene_draws(rng, cc)
     n = deployed_n_scans(v, w, cc.stationary_scans)
     f = cache / cache_name(cc.seed, i, n) if cache is not None else None
     if f is not None and f.exists():
@@ -875,6 +923,9 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
     from services.laser.identifier import identify
 
     rng, (v, w, dt), cap, gt = _rendered_inputs(i, cal, cc, cache)
+    # the vehicle's own calibration of its true mount: cal's covariance, an error of its own
+    cal = believed_calibration(cal, true_camera_mount(i, cc),
+                               np.random.default_rng([cc.seed, 23, i]))
     n_scans = len(cap.scans)  # what the deployed laser service would use (_rendered_inputs)
     moving = is_moving(v, w)
     # the laser batch is stamped at its newest scan (services/laser/service.py)
@@ -928,7 +979,7 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
     if records is not None:
         records.append(RenderedRecord(lasers, cams, t_l, t_c, motion, truth, in_view,
                                       f"rendered-{i}", cam_found, true_cams, moving, n_scans,
-                                      hidden))
+                                      hidden, cal))
     if examples is not None and len(examples) < 4 and any(f.visible for f in fused) and (
             t.confirmed or t.laser_fp):
         examples.append((i, cap.render.image, fused))
@@ -1117,12 +1168,13 @@ def run_campaign(cc: CampaignConfig, pools_path: Path | None = None,
                  progress: Callable[[str], None] | None = None,
                  examples: list | None = None, with_variants: bool = True,
                  camera_model: str | None = None, cache: Path | None = None,
-                 safety_recompute: int = 0, fit_pools_path: Path | None = None
-                 ) -> dict[str, Any]:
+                 safety_recompute: int = 0, fit_pools_path: Path | None = None,
+                 calibration: Path | None = DEPLOYED_CALIBRATION) -> dict[str, Any]:
     """The whole campaign as one JSON-able dict (plus ``_mhd`` raw distances for plots,
     which the CLI strips before printing). ``fit_pools_path``: pools of a DISJOINT seed on
-    which the size gate is refitted (never the reported seed's own pools)."""
-    cal = default_calibration()
+    which the size gate is refitted (never the reported seed's own pools). ``calibration``:
+    whose covariance the vehicles' calibrations have (campaign_calibration)."""
+    cal = campaign_calibration(calibration)
     fc = fc or FusionConfig()
     say = progress or (lambda s: None)
     fit: dict[str, Any] = {"size_gate": "FusionConfig default"}
@@ -1207,6 +1259,10 @@ def run_campaign(cc: CampaignConfig, pools_path: Path | None = None,
                                   for state, n in (("stationary", cc.stationary_scans),
                                                    ("moving", 1))},
                   **({"assumed": ASSUMED} if pools.source == "assumed" else {})},
+        "calibration": {"covariance_from": str(calibration) if calibration else
+                        "default_calibration() stand-in (0.2°, 4 mm per axis)",
+                        "laser_T_camera_sigma": np.sqrt(np.diag(cal.laser_T_camera_cov)
+                                                        ).round(6).tolist()},
         "config": {"campaign": asdict(cc), "fusion": asdict(fc),
                    "fusion_summary": describe_config(fc), "fit": fit},
         "_mhd": {"rendered": rendered.true_pair_mhd if rendered else [],

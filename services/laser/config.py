@@ -34,6 +34,10 @@ class LaserConfig:
     split_min_points: int = 3
     split_gain: float = 4.0  # split when two lines cut the residual this many times
     split_max_depth: int = 3
+    # χ² level at which 1–2 points at a piece's end leave it (the side of a block beside its
+    # face, a mixed pixel inside the robust scale): the residual they add to the line must
+    # exceed the χ²(k) quantile at the points' σ. None = off
+    end_trim_p: float | None = 0.99
     min_segment_points: int = 3
     # --- candidate blocks and triplets (14.5 cm ± 1/2 cm, 35 ± 2 cm, 8°)
     length_slack: float = 0.015  # on top of tolerance and beam spacing

@@ -210,6 +210,30 @@ def _layout(starts: np.ndarray, stops: np.ndarray) -> tuple[np.ndarray, ...]:
     return n, off, pid, starts[pid] + pos, pos
 
 
+def _end_trims(pre: np.ndarray, suf: np.ndarray, one: np.ndarray, off: np.ndarray,
+               n: np.ndarray, floor: np.ndarray, m: int, p: float | None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Points (0, 1 or 2) to drop at each end of every piece: the end points whose residual
+    to the line of the others exceeds the χ²(k) ``p`` quantile at the points' σ. The split
+    test needs ≥ m points a side, so a block's side seen by 1–2 beams stays on its face and
+    tilts and lengthens the segment; the LMedS scale (small-sample inflated) keeps them."""
+    K = len(n)
+    t0, t1 = np.zeros(K, dtype=int), np.zeros(K, dtype=int)
+    if p is None:
+        return t0, t1
+    best0, best1 = np.zeros(K), np.zeros(K)
+    for k in (1, 2):
+        ok = (n - k >= max(m, 3)) & np.isfinite(one)
+        thr = chi2_quantile(p, k) * floor**2
+        rest0 = _lam_dir(*suf[:, np.minimum(off + k, off + n - 1)])[0]  # points k..n-1
+        rest1 = _lam_dir(*pre[:, np.maximum(off + n - 1 - k, off)])[0]  # points 0..n-1-k
+        g0, g1 = (one - rest0) / thr, (one - rest1) / thr
+        for t, g, b in ((t0, g0, best0), (t1, g1, best1)):
+            take = ok & (g > 1.0) & (g > b)
+            t[take], b[take] = k, g[take]
+    return t0, t1
+
+
 def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
                      stops: np.ndarray, cfg, rng: np.random.Generator) -> list[Segment]:
     """Segments of many clusters at once: LMedS, edge outliers trimmed, break-point splits
@@ -259,6 +283,8 @@ def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
             inl[~same[pid]] = inlt
         split = np.zeros(len(n), dtype=bool)
         kbest = np.zeros(len(n), dtype=int)
+        t0 = t1 = np.zeros(len(n), dtype=int)
+        trim = split
         if depth < cfg.split_max_depth:
             x = P[:, 0] - P[off[pid], 0]
             y = P[:, 1] - P[off[pid], 1]
@@ -288,11 +314,13 @@ def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
             split = np.isfinite(two) & better & \
                 (one > chi2_quantile(cfg.split_noise_p, n - 2) * floor**2) & \
                 (n >= 2 * m - 1)
+            t0, t1 = _end_trims(pre, suf, one, off, n, floor, m, cfg.end_trim_p)
+            trim = ~split & ((t0 > 0) | (t1 > 0))
         out.extend(_segments_of(P, gidx, pid, off, n, c, u, inl, scale,
-                                np.nonzero(~split & (n >= 2))[0]))
+                                np.nonzero(~split & ~trim & (n >= 2))[0]))
         s, e, kb = starts[split], stops[split], kbest[split]
-        starts = np.concatenate([s, s + kb])
-        stops = np.concatenate([s + kb + 1, e])
+        starts = np.concatenate([s, s + kb, starts[trim] + t0[trim]])
+        stops = np.concatenate([s + kb + 1, e, stops[trim] - t1[trim]])
     return out
 
 

@@ -127,3 +127,34 @@ def test_corner_with_a_long_side_leg_is_split_not_trimmed() -> None:
 
     assert faces_ok(5, 5) >= 115
     assert faces_ok(10, 4) >= 160
+
+
+def test_one_or_two_side_beams_leave_the_face_segment() -> None:
+    """A block's side seen by 1–2 beams cannot be split off (the split needs ≥ 3 points a
+    side) and sits inside the small-sample LMedS scale, so it tilted and lengthened the face
+    segment until the triplet search dropped it. The χ²(k) end test at the points' σ trims
+    them; a straight face loses its edge points only at about the test's level."""
+
+    def faces_ok(cfg: LaserConfig, n_face: int, n_side: int) -> int:
+        ok = 0
+        for s in range(300):
+            pts = _yawed_block(s, n_face, n_side)
+            segs = segment_scan(pts, np.full(len(pts), 0.01), 0.114, cfg,
+                                np.random.default_rng(s))
+            front = [g for g in segs if abs(g.direction[1]) > np.cos(np.deg2rad(20))]
+            ok += len(front) == 1 and 0.06 < front[0].length < 0.115
+        return ok
+
+    cfg = LaserConfig()
+    off = cfg.with_(end_trim_p=None)
+    assert faces_ok(cfg, 8, 2) >= faces_ok(off, 8, 2) + 10
+    assert faces_ok(cfg, 6, 2) >= faces_ok(off, 6, 2) + 5
+
+    lost2 = 0
+    for s in range(1000):
+        rng = np.random.default_rng(s)
+        line = np.stack([np.full(8, 3.0), np.linspace(-0.05, 0.05, 8)], axis=1)
+        segs = segment_scan(line + rng.normal(0, 0.01, (8, 2)), np.full(8, 0.01), 0.114, cfg,
+                            rng)
+        lost2 += 8 - max((g.n for g in segs), default=0) >= 2
+    assert lost2 <= 50  # ≤ 5 % of straight 8-beam faces lose two or more points
