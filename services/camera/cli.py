@@ -127,11 +127,14 @@ def train_camera(
     _, det = load_camera_config(camera)
     keep = ("low_light_mean", "low_light_blur", "noise_blur_k", "noise_blur_min",
             "noise_blur_max", "fusion_octaves", "level_margin", "max_shift",
-            "max_ellipse", "ellipse_p", "nms_overlap", "per_octave", "min_scale", "image_scale")
+            "max_ellipse", "ellipse_p", "nms_overlap", "per_octave", "min_scale", "image_scale",
+            "hog_noise_eps", "hog_noise_floor", "hog_gamma")
     base = {k: getattr(det, k) for k in keep}
     cfg.low_light_mean, cfg.low_light_blur = det.low_light_mean, det.low_light_blur
     cfg.noise_blur_k, cfg.noise_blur_min = det.noise_blur_k, det.noise_blur_min
     cfg.noise_blur_max = det.noise_blur_max
+    cfg.hog_noise_eps, cfg.hog_noise_floor = det.hog_noise_eps, det.hog_noise_floor
+    cfg.hog_gamma = det.hog_gamma
     t0 = time.perf_counter()
     c0 = time.process_time()
     renderer = T.cached(T.sim_renderer(cfg.distance, cfg.yaw_deg, p_low_light=cfg.p_low_light,
@@ -172,7 +175,9 @@ def train_camera(
                     "cpu_seconds_total": time.process_time() - c0,
                     "config": {k: (list(v) if isinstance(v, tuple) else v)
                                for k, v in cfg.__dict__.items()}}
-    filt.meta = {**filt.meta, **cal, "training": training}
+    hog = {k: getattr(cfg, k) for k in ("hog_noise_eps", "hog_noise_floor", "hog_gamma")
+           if getattr(cfg, k) is not None}  # feature settings the filter expects
+    filt.meta = {**filt.meta, **hog, **cal, "training": training}
     out.parent.mkdir(parents=True, exist_ok=True)
     filt.save(out)
     if report is not None:

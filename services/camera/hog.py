@@ -36,12 +36,32 @@ def _cell_index(h: int, w: int, cell: int) -> np.ndarray:
 def cell_histograms(gray: np.ndarray, cell: int = 8) -> np.ndarray:
     """(Hc, Wc, 18) gradient-magnitude histograms over signed orientation, soft-binned
     between the two nearest orientations (hard spatial binning into cells)."""
+    return _histograms(gray, cell, None, False)[0]
+
+
+def gradient_floor(mag: np.ndarray) -> float:
+    """Noise floor of the gradient magnitude: the median |∇I| (every 4th pixel and row).
+    Measured where HOG uses it — after any denoising, at the level's own resolution — so
+    blurred (correlated) noise is covered too; in a pure-noise region the median of the
+    Rayleigh-distributed |∇| is 1.18 × the per-component gradient noise σ."""
+    return float(np.median(mag[::4, ::4])) if mag.size else 0.0
+
+
+def _histograms(gray: np.ndarray, cell: int, floor_k: float | None, want_floor: bool
+                ) -> tuple[np.ndarray, float]:
+    """``cell_histograms`` plus the level's gradient floor g (``gradient_floor``, 0 unless
+    ``want_floor`` or ``floor_k``); ``floor_k``: soft-threshold every gradient magnitude by
+    floor_k·g before binning (pure-noise gradients then mostly vanish)."""
     h = (gray.shape[0] // cell) * cell
     w = (gray.shape[1] // cell) * cell
     g = np.ascontiguousarray(gray[:h, :w], dtype=np.float32)
     dx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=1)  # [-1 0 1], as Felzenszwalb
     dy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=1)
     mag, ang = cv2.cartToPolar(dx, dy)  # ang in [0, 2π)
+    gfl = gradient_floor(mag) if (want_floor or floor_k is not None) else 0.0
+    if floor_k is not None and floor_k > 0 and gfl > 0:
+        np.subtract(mag, np.float32(floor_k * gfl), out=mag)
+        np.maximum(mag, np.float32(0.0), out=mag)
     b = ang.reshape(-1)
     b *= np.float32(N_SIGNED / (2 * np.pi))
     # ONE np.bincount over both soft-binning halves, in intp/float64 buffers filled in place
@@ -65,21 +85,22 @@ def cell_histograms(gray: np.ndarray, cell: int = 8) -> np.ndarray:
     hist = np.bincount(idx, weights=wts, minlength=n + 1)[:n]
     hist = hist.reshape(h // cell, w // cell, nb)
     hist[:, :, 0] += hist[:, :, N_SIGNED]
-    return hist[:, :, :N_SIGNED].astype(np.float32)
+    return hist[:, :, :N_SIGNED].astype(np.float32), gfl
 
 
-def _normalisers(hist: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Unsigned sums (Hc, Wc, 9) and the four 1/‖block‖ maps of every interior cell."""
+def _normalisers(hist: np.ndarray, eps: float = 1e-4) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Unsigned sums (Hc, Wc, 9) and the four 1/‖block‖ maps of every interior cell;
+    ``eps`` is added to every block energy (``noise_energy``: a noise-scaled ε)."""
     unsigned = hist[:, :, :9] + hist[:, :, 9:]
     energy = np.einsum("ijk,ijk->ij", unsigned, unsigned)
     # Energy of each 2×2 block whose top-left cell is (i, j).
     blk = energy[:-1, :-1] + energy[1:, :-1] + energy[:-1, 1:] + energy[1:, 1:]
-    inv = (1.0 / np.sqrt(blk + 1e-4)).astype(np.float32)
+    inv = (1.0 / np.sqrt(blk + eps)).astype(np.float32)
     # For interior cell (i, j) the four blocks have top-left (i-1|i, j-1|j).
     return unsigned, [inv[:-1, :-1], inv[:-1, 1:], inv[1:, :-1], inv[1:, 1:]]
 
 
-def felzenszwalb_features(hist: np.ndarray) -> np.ndarray:
+def felzenszwalb_features(hist: np.ndarray, eps: float = 1e-4) -> np.ndarray:
     """31-dim normalised features for the interior cells, shape (Hc-2, Wc-2, 31).
 
     Each cell is normalised by the energy of the four 2×2 cell blocks that contain it,
@@ -89,7 +110,7 @@ def felzenszwalb_features(hist: np.ndarray) -> np.ndarray:
     hc, wc, _ = hist.shape
     if hc < 3 or wc < 3:
         return np.zeros((max(hc - 2, 0), max(wc - 2, 0), N_FEAT), np.float32)
-    unsigned, norms = _normalisers(hist)
+    unsigned, norms = _normalisers(hist, eps)
     hs = np.ascontiguousarray(hist[1:-1, 1:-1])
     hu = np.ascontiguousarray(unsigned[1:-1, 1:-1])
     out = np.empty((hc - 2, wc - 2, N_FEAT), np.float32)
@@ -112,7 +133,7 @@ def felzenszwalb_features(hist: np.ndarray) -> np.ndarray:
     return out
 
 
-def felzenszwalb_planes(hist: np.ndarray) -> np.ndarray:
+def felzenszwalb_planes(hist: np.ndarray, eps: float = 1e-4) -> np.ndarray:
     """``felzenszwalb_features`` channel-first: (Hc, Wc, 18) histograms → (31, Hc-2, Wc-2).
 
     Detection hot path: channel-first planes make the per-normaliser products contiguous
@@ -126,7 +147,7 @@ def felzenszwalb_planes(hist: np.ndarray) -> np.ndarray:
     if ho == 0 or wo == 0:
         return np.zeros((N_FEAT, ho, wo), np.float32)
     out = np.empty((N_FEAT, ho, wo), np.float32)  # all 31 channels are written below
-    unsigned, norms = _normalisers(hist)
+    unsigned, norms = _normalisers(hist, eps)
     hsu = np.empty((27, ho, wo), np.float32)
     hsu[:N_SIGNED] = hist[1:-1, 1:-1].transpose(2, 0, 1)
     hsu[N_SIGNED:] = unsigned[1:-1, 1:-1].transpose(2, 0, 1)
@@ -203,27 +224,46 @@ def _resize_channels(parts: list[np.ndarray], w: int, h: int, gain: float) -> np
     return out
 
 
+def noise_energy(beta: float | None, floor: float, cell: int = 8) -> float:
+    """Block-energy ε of the HOG normalisation from the gradient floor g of the level
+    (``gradient_floor``): β² × the energy of a 2×2 block whose every cell holds cell²
+    gradients of magnitude g spread evenly over the 9 unsigned bins, = β²·4·(cell²·g)²/9
+    (+ Felzenszwalb's 1e-4). A pure-noise block is then normalised to ≈ 1/√(1+β²) of its
+    ε-free value instead of up to full contrast; blocks far above the floor are unchanged.
+    ``beta`` None = the plain 1e-4."""
+    if beta is None or beta <= 0:
+        return 1e-4
+    return 1e-4 + beta * beta * 4.0 * (cell * cell * floor) ** 2 / 9.0
+
+
 def _pyramid_histograms(
-    gray: np.ndarray, scales: list[float], cell: int, per_octave: int, fast: bool
-) -> Iterator[tuple[float, np.ndarray, bool]]:
-    """(scale, cell histograms, exact) for every level — see ``feature_pyramid``."""
+    gray: np.ndarray, scales: list[float], cell: int, per_octave: int, fast: bool,
+    noise_eps: float | None = None, noise_floor: float | None = None,
+) -> Iterator[tuple[float, np.ndarray, bool, float]]:
+    """(scale, cell histograms, exact, normalisation ε) for every level — see
+    ``feature_pyramid``. Resampled levels inherit the octave's ε times the histogram gain²."""
     parts: list[np.ndarray] | None = None
     s_oct = 1.0
+    eps_oct = 1e-4
+    want = noise_eps is not None and noise_eps > 0
     for k, s in enumerate(scales):
         if not fast or k % per_octave == 0 or parts is None:
             img = gray if abs(s - 1.0) < 1e-9 else _resize(gray, s)
-            hist = cell_histograms(img, cell)
+            hist, gfl = _histograms(img, cell, noise_floor, want)
             parts, s_oct = _split4(hist), s
-            yield s, hist, True
+            eps_oct = noise_energy(noise_eps, gfl, cell)
+            yield s, hist, True, eps_oct
         else:
             r = s / s_oct
             hh = int(gray.shape[0] * s) // cell
             ww = int(gray.shape[1] * s) // cell
-            yield s, _resize_channels(parts, ww, hh, 1.0 / r**2), False
+            eps = eps_oct / r**4 if want else 1e-4
+            yield s, _resize_channels(parts, ww, hh, 1.0 / r**2), False, eps
 
 
 def feature_pyramid(
-    gray: np.ndarray, scales: list[float], cell: int = 8, per_octave: int = 10, fast: bool = True
+    gray: np.ndarray, scales: list[float], cell: int = 8, per_octave: int = 10, fast: bool = True,
+    noise_eps: float | None = None, noise_floor: float | None = None,
 ) -> list[Level]:
     """HOG features at every scale.
 
@@ -232,19 +272,33 @@ def feature_pyramid(
     octave's cell histograms (Dollár et al., "Fast Feature Pyramids", PAMI 2014), scaled by
     the pixel-count ratio 1/r². Block normalisation removes any remaining power-law
     magnitude factor. This cuts the pixels processed from ~3.9× to ~1.33× the image.
+    ``noise_eps`` (β of ``noise_energy``) / ``noise_floor`` (k of the gradient soft
+    threshold k·g): the noise floor inside the HOG (None = off, Felzenszwalb's features).
     """
-    return [Level(s, felzenszwalb_features(hist), exact)
-            for s, hist, exact in _pyramid_histograms(gray, scales, cell, per_octave, fast)]
+    return [Level(s, felzenszwalb_features(hist, eps), exact)
+            for s, hist, exact, eps in _pyramid_histograms(
+                gray, scales, cell, per_octave, fast, noise_eps, noise_floor)]
 
 
 def plane_pyramid(
     gray: np.ndarray, scales: list[float], cell: int = 8, per_octave: int = 10,
-    fast: bool = True,
+    fast: bool = True, noise_eps: float | None = None, noise_floor: float | None = None,
 ) -> list[np.ndarray]:
     """``feature_pyramid`` as channel-first planes (``felzenszwalb_planes``), the layout the
     dense filter product consumes directly (detection hot path)."""
-    return [felzenszwalb_planes(hist)
-            for _, hist, _ in _pyramid_histograms(gray, scales, cell, per_octave, fast)]
+    return [felzenszwalb_planes(hist, eps)
+            for _, hist, _, eps in _pyramid_histograms(
+                gray, scales, cell, per_octave, fast, noise_eps, noise_floor)]
+
+
+def gamma_compress(gray: np.ndarray, gamma: float | None) -> np.ndarray:
+    """Photometric compression 255·(I/255)^γ before HOG (Dalal–Triggs: √ gamma): a dark face
+    against a bright background (backlight) keeps more of its internal gradients relative
+    to the bright edges of the same block. None or 1 = off."""
+    if gamma is None or abs(gamma - 1.0) < 1e-12:
+        return gray
+    g = np.clip(np.asarray(gray, np.float32), 0.0, 255.0) * np.float32(1.0 / 255.0)
+    return (np.power(g, np.float32(gamma)) * np.float32(255.0)).astype(np.float32)
 
 
 def denoise_low_light(gray: np.ndarray, mean_below: float | None, sigma: float) -> np.ndarray:

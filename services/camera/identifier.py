@@ -19,6 +19,7 @@ from services.camera.correction import PeakCorrection
 from services.camera.hog import (
     denoise_by_noise,
     denoise_low_light,
+    gamma_compress,
     mirror_features,
     plane_pyramid,
     pyramid_scales,
@@ -86,6 +87,15 @@ class DetectorConfig:
     # Appearance-based horizontal offset of the peak (services/camera/offset.py), applied
     # before eq. 5.10 when the model carries a fitted regressor; False = eq. 5.10 only.
     offset_regressor: bool = True
+    # Noise floor inside the HOG (hog.noise_energy / hog._histograms; None = off): at every
+    # exact pyramid level the gradient floor g (median |∇I|, an observable of the frame) sets
+    # an ε = β²·4·(64·g)²/9 in the block normalisation (hog_noise_eps = β) and/or a soft
+    # threshold k·g of the gradient magnitudes (hog_noise_floor = k), so pure-noise cells
+    # are not normalised up to full contrast. The model must be trained with the same values.
+    hog_noise_eps: float | None = None
+    hog_noise_floor: float | None = None
+    # Photometric compression 255·(I/255)^γ after denoising (hog.gamma_compress; None = off).
+    hog_gamma: float | None = None
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "pallet_detector") -> DetectorConfig:
@@ -158,6 +168,15 @@ class CameraIdentifier:
         f = self.config.cov_floor_px
         return float(f if f is not None else self.filt.meta.get("cov_floor_px", 0.0))
 
+    def hog_setting(self, name: str) -> float | None:
+        """A feature setting the filter was trained with (``hog_noise_eps``,
+        ``hog_noise_floor``, ``hog_gamma``): the config's value, else the model's (so
+        ``load(None, DetectorConfig())`` computes the features its filter expects)."""
+        v = getattr(self.config, name)
+        if v is None:
+            v = self.filt.meta.get(name)
+        return None if v is None else float(v)
+
     # -- pipeline ------------------------------------------------------------------------
     def score_pyramid(self, gray: np.ndarray) -> tuple[list[float], list[np.ndarray]]:
         scales, _, maps = self.score_pyramid_planes(gray)
@@ -174,7 +193,9 @@ class CameraIdentifier:
         # inside the image gets a score, so a box near the border is not fused with
         # made-up values; zero HOG features = a flat, gradient-free surround. The padding is
         # implicit in score_planes_max (no per-level np.pad / transpose copies).
-        planes = plane_pyramid(gray, scales, self.filt.cell, cfg.per_octave)
+        planes = plane_pyramid(gray, scales, self.filt.cell, cfg.per_octave,
+                               noise_eps=self.hog_setting("hog_noise_eps"),
+                               noise_floor=self.hog_setting("hog_noise_floor"))
         ws = [self.filt.weights]
         if self.filt.meta.get("mirror_pair"):  # the mirrored twin of the root filter
             ws.append(mirror_features(self.filt.weights))
@@ -266,7 +287,8 @@ class CameraIdentifier:
         ``debug`` adds each detection's feature window (offset-regressor training)."""
         if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim not in (2, 3):
             raise InputError("image: expected an HxW or HxWx3 uint8 array")
-        gray = preprocess(to_gray(image_bgr), self.config)
+        gray = preprocess(to_gray(image_bgr), self.config,
+                          gamma=self.hog_setting("hog_gamma"))
         v_off = 0
         if self.config.roi is not None:
             v0, v1 = self.config.roi
@@ -312,14 +334,17 @@ class CameraIdentifier:
         return out
 
 
-def preprocess(gray: np.ndarray, cfg: Any) -> np.ndarray:
+def preprocess(gray: np.ndarray, cfg: Any, gamma: float | None = None) -> np.ndarray:
     """The denoising step before the pyramid, identical in training and detection (``cfg``:
     a DetectorConfig or TrainConfig): by measured noise when ``noise_blur_k`` is set, else by
-    the mean grey level (``low_light_mean``)."""
+    the mean grey level (``low_light_mean``); then the optional gamma (``gamma``, else
+    ``cfg.hog_gamma``)."""
     k = getattr(cfg, "noise_blur_k", None)
     if k is not None:
-        return denoise_by_noise(gray, k, cfg.noise_blur_min, cfg.noise_blur_max)
-    return denoise_low_light(gray, cfg.low_light_mean, cfg.low_light_blur)
+        out = denoise_by_noise(gray, k, cfg.noise_blur_min, cfg.noise_blur_max)
+    else:
+        out = denoise_low_light(gray, cfg.low_light_mean, cfg.low_light_blur)
+    return gamma_compress(out, gamma if gamma is not None else getattr(cfg, "hog_gamma", None))
 
 
 def draw_identifications(image_bgr: np.ndarray, idents: list[CameraIdentification],

@@ -105,6 +105,9 @@ class TrainConfig:
     noise_blur_k: float | None = None  # the detector's noise-driven denoising (identifier.py)
     noise_blur_min: float = 5.0
     noise_blur_max: float = 5.0
+    hog_noise_eps: float | None = None  # the detector's HOG noise floor (identifier.py)
+    hog_noise_floor: float | None = None
+    hog_gamma: float | None = None  # the detector's gamma compression (identifier.py)
     image_scale: float = 1.0
     min_scale: float = 0.15
     per_octave: int = 10
@@ -460,7 +463,8 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
         from services.camera.identifier import preprocess
 
         g = preprocess(s.gray.astype(np.float32), cfg)
-        return feature_pyramid(g, sc, 8, cfg.per_octave)
+        return feature_pyramid(g, sc, 8, cfg.per_octave, noise_eps=cfg.hog_noise_eps,
+                               noise_floor=cfg.hog_noise_floor)
 
     def mirror_rows(X: np.ndarray) -> np.ndarray:
         """Flattened windows of the mirrored image (see hog.mirror_features)."""
