@@ -283,8 +283,8 @@ def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
             inl[~same[pid]] = inlt
         split = np.zeros(len(n), dtype=bool)
         kbest = np.zeros(len(n), dtype=int)
+        trim = np.zeros(len(n), dtype=bool)  # pieces that lose end points (then refit)
         t0 = t1 = np.zeros(len(n), dtype=int)
-        trim = split
         if depth < cfg.split_max_depth:
             x = P[:, 0] - P[off[pid], 0]
             y = P[:, 1] - P[off[pid], 1]
