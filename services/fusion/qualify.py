@@ -824,7 +824,7 @@ def true_camera_mount(i: int, cc: CampaignConfig) -> np.ndarray:
     return _scene_draws(np.random.default_rng([cc.seed, 21, i]), cc)[3]
 
 
-def _rendered_inputs(i: int, cal: Calibration, cc: CampaignConfig,
+def _rendered_inputs(i: int, cc: CampaignConfig,
                      cache: Path | None = None) -> tuple[np.random.Generator, tuple, Any, dict]:
     """Scene i of the rendered tier: (rng, (v, ω, δt), capture, ground truth).
 
@@ -909,9 +909,8 @@ class _Cached:
 def prerender(cc: CampaignConfig, cache: Path, progress: Callable[[int], None] | None = None
               ) -> None:
     """Fill the capture cache of the rendered tier (no identifier needed)."""
-    cal = default_calibration()
     for i in range(cc.rendered):
-        _rendered_inputs(i, cal, cc, cache)
+        _rendered_inputs(i, cc, cache)
         if progress:
             progress(i + 1)
 
@@ -922,7 +921,7 @@ def rendered_scene(i: int, cal: Calibration, cc: CampaignConfig, fc: FusionConfi
     """One full simulated scene through the real identifiers; feeds the pools."""
     from services.laser.identifier import identify
 
-    rng, (v, w, dt), cap, gt = _rendered_inputs(i, cal, cc, cache)
+    rng, (v, w, dt), cap, gt = _rendered_inputs(i, cc, cache)
     # the vehicle's own calibration of its true mount: cal's covariance, an error of its own
     cal = believed_calibration(cal, true_camera_mount(i, cc),
                                np.random.default_rng([cc.seed, 23, i]))

@@ -49,16 +49,15 @@ def test_stationary_scans_default_is_the_deployment_file(tmp_path):
 
 
 def test_cache_is_keyed_by_scan_count_and_never_reuses_another_count(tmp_path):
-    cal = default_calibration()
     cc = CampaignConfig(seed=0, stationary_scans=3)
     i = _scene_of(0, moving=False, cc=cc)
     assert cache_name(0, i, 1) != cache_name(0, i, 3)
     # plant a 1-scan capture under the 3-scan key (e.g. a stale or mislabelled file)
     one = CampaignConfig(seed=0, stationary_scans=1)
-    _, _, cap1, gt1 = _rendered_inputs(i, cal, one, None)
+    _, _, cap1, gt1 = _rendered_inputs(i, one, None)
     assert len(cap1.scans) == 1
     (tmp_path / cache_name(0, i, 3)).write_bytes(pickle.dumps((b"", cap1.scans, gt1)))
-    _, (v, w, dt), cap3, gt3 = _rendered_inputs(i, cal, cc, tmp_path)
+    _, (v, w, dt), cap3, gt3 = _rendered_inputs(i, cc, tmp_path)
     assert len(cap3.scans) == 3
     period = np.diff([s.t_ns for s in cap3.scans])
     assert np.all(period == period[0]) and period[0] > 0
@@ -69,7 +68,7 @@ def test_cache_is_keyed_by_scan_count_and_never_reuses_another_count(tmp_path):
     both = np.isfinite(r).all(axis=0)
     assert np.median(np.abs(r[1, both] - r[0, both])) < 0.05
     # now cached, and read back as 3 scans
-    _, _, again, _ = _rendered_inputs(i, cal, cc, tmp_path)
+    _, _, again, _ = _rendered_inputs(i, cc, tmp_path)
     assert len(again.scans) == 3
     assert np.array_equal(again.scans[2].ranges, cap3.scans[2].ranges, equal_nan=True)
 
