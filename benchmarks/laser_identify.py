@@ -11,7 +11,11 @@ simulated beforehand; only `identify` is timed. ``--dump`` writes the answers (t
 two versions on identical inputs), ``--profile`` a cProfile of the timed loop. ``--ab DIR``
 times another checkout's ``services/laser`` (e.g. ``git archive HEAD | tar -x -C DIR``) on
 the same scans in the same process, alternating scan by scan: on a shared machine the CPU
-ratio of the two is far steadier than two runs a minute apart.
+ratio of the two is far steadier than two runs a minute apart. ``--repeat R`` times the
+same scans R times: this machine's speed moves by ±25 % from one minute to the next (other
+tenants; the same code gave 8.2 and 12.7 ms medians ten minutes apart on an "idle" load
+average), so the headline is the run with the lowest CPU median (interference only ever
+adds time, as timeit assumes) and every run is listed.
 """
 
 from __future__ import annotations
@@ -51,6 +55,30 @@ def load_other(root: str):
     return ident.identify, importlib.import_module("ab_laser.config").LaserConfig
 
 
+def timed_run(scans: list, prof, cfg, other) -> dict:
+    """One timed pass over every scan (with ``other`` interleaved, alternating which goes
+    first); per-scan wall and process-CPU seconds, the answers and the load at the end."""
+    wall, cpu, found, answers = [], [], 0, []
+    o_cpu, o_found = [], 0
+    for i, s in enumerate(scans):
+        if other and i % 2:  # the other version first on every second scan
+            c0 = time.process_time()
+            o_found += bool(other[0](s, prof, other[1]))
+            o_cpu.append(time.process_time() - c0)
+        t0, c0 = time.perf_counter(), time.process_time()
+        ids = identify(s, prof, cfg)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+        found += bool(ids)
+        answers.append([[d.x, d.y, d.theta, d.covariance] for d in ids])
+        if other and not i % 2:
+            c0 = time.process_time()
+            o_found += bool(other[0](s, prof, other[1]))
+            o_cpu.append(time.process_time() - c0)
+    return {"wall": wall, "cpu": cpu, "found": found, "answers": answers, "o_cpu": o_cpu,
+            "o_found": o_found, "load_average": os.getloadavg()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=300)
@@ -63,6 +91,10 @@ def main() -> None:
                     help="cProfile the timed loop (timings then include its overhead)")
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="LaserConfig overrides for a before/after comparison")
+    ap.add_argument("--repeat", type=int, default=1, metavar="R",
+                    help="time the same scans R times; the headline is the run with the "
+                         "lowest CPU median (timeit's rule: interference only adds time), "
+                         "every run is listed under 'runs'")
     ap.add_argument("--ab", default=None, metavar="DIR",
                     help="also time DIR/services/laser (default config), interleaved")
     a = ap.parse_args()
@@ -89,38 +121,30 @@ def main() -> None:
         identify(s, prof, cfg)
         if other:
             other[0](s, prof, other[1])
-    wall, cpu, found, answers = [], [], 0, []
-    o_cpu, o_found = [], 0
     pr = None
     if a.profile:
         import cProfile
 
         pr = cProfile.Profile()
         pr.enable()
-    for i, s in enumerate(scans):
-        if other and i % 2:  # the other version first on every second scan
-            c0 = time.process_time()
-            o_found += bool(other[0](s, prof, other[1]))
-            o_cpu.append(time.process_time() - c0)
-        t0, c0 = time.perf_counter(), time.process_time()
-        ids = identify(s, prof, cfg)
-        wall.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-        found += bool(ids)
-        answers.append([[d.x, d.y, d.theta, d.covariance] for d in ids])
-        if other and not i % 2:
-            c0 = time.process_time()
-            o_found += bool(other[0](s, prof, other[1]))
-            o_cpu.append(time.process_time() - c0)
+    runs = [timed_run(scans, prof, cfg, other) for _ in range(a.repeat)]
     if pr is not None:
         pr.disable()
         pr.dump_stats(a.profile)
+    best = min(range(a.repeat), key=lambda r: float(np.median(runs[r]["cpu"])))
+    wall, cpu, found, answers, o_cpu, o_found = (runs[best][k] for k in (
+        "wall", "cpu", "found", "answers", "o_cpu", "o_found"))
     w, c = np.array(wall) * 1e3, np.array(cpu) * 1e3
     out = {
         "n": a.n, "beams": 761, "identified": found,
         "wall_ms": {"median": float(np.median(w)), "p99": float(np.percentile(w, 99))},
         "cpu_ms": {"median": float(np.median(c)), "p99": float(np.percentile(c, 99))},
-        "load_average": os.getloadavg(), "overrides": a.set,
+        "load_average": runs[best]["load_average"], "overrides": a.set,
+        "runs": [{"cpu_ms_median": float(np.median(r["cpu"]) * 1e3),
+                  "cpu_ms_p99": float(np.percentile(r["cpu"], 99) * 1e3),
+                  "wall_ms_median": float(np.median(r["wall"]) * 1e3),
+                  "load_average": r["load_average"]} for r in runs],
+        "headline_run": best,
     }
     out["ratio_to_40ms_period"] = {"median_cpu": out["cpu_ms"]["median"] / 40.0,
                                    "p99_cpu": out["cpu_ms"]["p99"] / 40.0,
