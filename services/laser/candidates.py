@@ -75,16 +75,20 @@ def find_triplets(sa: dict[str, np.ndarray], profile: PalletProfile,
         return np.zeros((0, 3), dtype=int)
     s_lo, s_hi = y[1] - y[0], y[2] - y[1]
     slack = tol.spacing + cfg.spacing_slack
-    # all (outer a, mid m, outer b) combinations at once
-    a, m, b = np.meshgrid(oi, mi, oi, indexing="ij")
-    a, m, b = a.ravel(), m.ravel(), b.ravel()
-    sel = a != b
-    a, m, b = a[sel], m[sel], b[sel]
-    dam = np.linalg.norm(C[m] - C[a], axis=1)
-    dmb = np.linalg.norm(C[b] - C[m], axis=1)
-    allow = 0.5 * (sp[a] + sp[m]), 0.5 * (sp[m] + sp[b])
-    sel = (np.abs(dam - s_lo) <= slack + allow[0]) & (np.abs(dmb - s_hi) <= slack + allow[1])
-    a, m, b = a[sel], m[sel], b[sel]
+    # spacing test of the (outer a, mid m) and (mid m, outer b) pairs, then the
+    # (a, m, b) combinations passing both, in (a, m, b) order as an all-combinations
+    # meshgrid gives them: the same per-pair values, na·nm + nm·nb of them, not na·nm·nb
+    pa, pm = np.repeat(oi, mi.size), np.tile(mi, oi.size)
+    v = C[pm] - C[pa]
+    dam = np.sqrt((v * v).sum(axis=1))  # np.linalg.norm(v, axis=1), without its checks
+    ok_am = np.abs(dam - s_lo) <= slack + 0.5 * (sp[pa] + sp[pm])
+    v = C[pa] - C[pm]
+    dmb = np.sqrt((v * v).sum(axis=1))  # the same pairs as (b, m)
+    ok_mb = np.abs(dmb - s_hi) <= slack + 0.5 * (sp[pm] + sp[pa])
+    keep = ok_am.reshape(oi.size, mi.size, 1) & ok_mb.reshape(oi.size, mi.size).T[None]
+    keep &= (oi[:, None] != oi[None, :])[:, None, :]  # a != b
+    ia, im, ib = np.nonzero(keep)
+    a, m, b = oi[ia], mi[im], oi[ib]
     if a.size == 0:
         return np.zeros((0, 3), dtype=int)
     v1, v2 = C[m] - C[a], C[b] - C[m]

@@ -17,6 +17,15 @@ from .model import PalletModel
 from .silhouette import Silhouettes, corner_bearing
 
 
+def _cond_ok(H: np.ndarray) -> bool:
+    """``np.linalg.cond(H) <= 1e12`` for a finite H (its 2-norm branch: σ_max/σ_min of
+    the same SVD, nan — a zero matrix — counting as infinite), without its wrappers."""
+    s = np.linalg.svd(H, compute_uv=False)
+    with np.errstate(all="ignore"):
+        r = s[0] / s[-1]
+    return bool(r <= 1e12)
+
+
 def censi_covariance(hits: RayHits, variance: np.ndarray, sigma_rho: np.ndarray,
                      sigma_phi: np.ndarray, model: PalletModel,
                      footprint_var: np.ndarray | None = None, wear_scale: float = 1.0,
@@ -52,7 +61,7 @@ def censi_covariance(hits: RayHits, variance: np.ndarray, sigma_rho: np.ndarray,
     np.add.at(JqG, blk, -d_q[:, :, None] * G[:, None, :])
     qv = model.q_var.reshape(-1, 4)
     M_w = np.einsum("bki,bk,bkj->ij", JqG, qv, JqG)
-    if not np.all(np.isfinite(H)) or np.linalg.cond(H) > 1e12:
+    if not np.isfinite(H).all() or not _cond_ok(H):
         nan = np.full((3, 3), np.nan)  # a pose direction no coupled point observes
         return (nan, nan) if parts else nan
     Hi = np.linalg.inv(H)

@@ -22,6 +22,7 @@ from .matching import (
     RayHits,
     cast_with_footprint,
     first_hits,
+    first_hits_sets,
     match,
     ray_cast_model,
     residual_variance,
@@ -144,7 +145,11 @@ def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     along = np.minimum(h.lam, 1.0 - h.lam) * h.edge_len
     # expected: the beam hits even a model shrunk by the wear tolerance (robust prediction)
     tol = profile_tol(model)
-    robust_edge, _ = first_hits(phi, pose, model, ends=model.shrunk_ends(*tol))
+    # the three wear-shifted casts (this one, and rear_rows_absent's two) in one pass
+    f = cfg.rear_shrink_fraction
+    robust_edge, es, eg = first_hits_sets(phi, pose, model, [
+        model.shrunk_ends(*tol), model.shrunk_ends(f * tol[0], f * tol[1]),
+        model.shrunk_ends(-f * tol[0], -f * tol[1])])
     # and not at grazing incidence, where the beam footprint smears along the surface
     d_along = np.abs(h.d_phi) / np.maximum(rng_, 1e-9)  # |dρ/dφ|/ρ = cot(grazing angle)
     grazing = d_along > 1.0 / np.tan(np.deg2rad(cfg.min_expected_grazing_deg))
@@ -188,7 +193,7 @@ def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     # a rear row the model says is visible but which returns nothing where predicted
     rows_missing = sum(int(((row == r) & expected).sum() > 0 and ((row == r) & agree).sum() == 0)
                        for r in range(1, model.n_blocks // ncol))
-    absent, _ = rear_rows_absent(prep, pose, model, cfg, i0, i1, h, fpv, var)
+    absent, _ = rear_rows_absent(prep, pose, model, cfg, i0, i1, h, fpv, var, (es, eg))
     return {"expected_beams": float(n_exp), "agreement": agree.sum() / den,
             "rear_rows_absent": float(absent),
             "see_through": through.sum() / den, "occluded": occl.sum() / den,
@@ -199,7 +204,9 @@ def model_consistency(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
 
 def rear_rows_absent(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
                      cfg: LaserConfig, i0: int, i1: int, h: RayHits, fpv: np.ndarray,
-                     var0: np.ndarray | None = None) -> tuple[int, list[list[int]]]:
+                     var0: np.ndarray | None = None,
+                     shifted: tuple[np.ndarray, np.ndarray] | None = None
+                     ) -> tuple[int, list[list[int]]]:
     """Rear block rows the scan shows to be *absent*: beams whose centre ray lands on a
     rear block in the model shrunk by ``rear_shrink_fraction`` of the wear tolerance and
     also in the model grown by it (so the hit is not at a wear-sensitive silhouette or
@@ -210,15 +217,19 @@ def rear_rows_absent(prep: PreparedScan, pose: np.ndarray, model: PalletModel,
     what separates two block rows without a front row (a pallet whose last row is
     missing) from a pallet whose last row is merely hard to see: the real last row shows
     on the predicted beams (see laser_method.md for the numbers). ``var0``: the residual
-    variance of ``h`` if the caller has it (``model_consistency`` does)."""
+    variance of ``h`` if the caller has it (``model_consistency`` does); ``shifted``: the
+    first-hit edges of the shrunk and the grown model, likewise."""
     phi = prep.all_phi[i0:i1]
     rho = prep.all_rho[i0:i1]
     hit = np.isfinite(h.rho)
     blk = np.where(hit, model.block[np.maximum(h.edge, 0)], -1)
     f = cfg.rear_shrink_fraction
     tx, ty = profile_tol(model)
-    es, _ = first_hits(phi, pose, model, ends=model.shrunk_ends(f * tx, f * ty))
-    eg, _ = first_hits(phi, pose, model, ends=model.shrunk_ends(-f * tx, -f * ty))
+    if shifted is None:
+        es, _ = first_hits(phi, pose, model, ends=model.shrunk_ends(f * tx, f * ty))
+        eg, _ = first_hits(phi, pose, model, ends=model.shrunk_ends(-f * tx, -f * ty))
+    else:
+        es, eg = shifted
     bs = np.where(es >= 0, model.block[np.maximum(es, 0)], -1)
     bg = np.where(eg >= 0, model.block[np.maximum(eg, 0)], -1)
     ncol = model.n_columns
@@ -331,7 +342,10 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
     pose = m.pose.copy()
     pose[2] = wrap_angle(pose[2])
     n_c = int(m.coupled.size)
-    must = must_explain(prep, roi, pose, model, cfg)
+    # the ICP's last cast of the ROI beams, if it was at this very pose (bit for bit: the
+    # wrap may move θ by an ulp, and then the rays are cast again)
+    hr = m.all_hits if m.all_hits is not None and np.array_equal(m.pose, pose) else None
+    must = must_explain(prep, roi, pose, model, cfg, hr)
     must[m.coupled] = True
     q: dict[str, float] = {"roi_points": float(roi.size), "n_points": float(n_c),
                            "coupled_ratio": n_c / max(int(must.sum()), 1),

@@ -17,12 +17,14 @@ from .config import LaserConfig
 
 @dataclass
 class PreparedScan:
-    """Valid, averaged returns in scan order. ``sigma_rho`` shrinks with √(scans averaged)."""
+    """Valid, averaged returns in scan order. ``sigma_rho`` shrinks with √(scans averaged).
+    ``cov`` (eq. 3.8) is computed when first read (``prepare`` leaves ``_cov`` None): the
+    identifier itself propagates range and bearing σ, never the Cartesian 2 × 2."""
 
     rho: np.ndarray  # (N,)
     phi: np.ndarray  # (N,)
     points: np.ndarray  # (N, 2) laser frame
-    cov: np.ndarray  # (N, 2, 2) eq. 3.8
+    _cov: np.ndarray | None  # (N, 2, 2) eq. 3.8, or None: from rho, phi and the σ on demand
     sigma_rho: np.ndarray  # (N,)
     sigma_phi: np.ndarray  # (N,)
     beam: np.ndarray  # (N,) beam index in the full scan
@@ -33,6 +35,14 @@ class PreparedScan:
     # (S, B) each scan's own ranges (NaN = none / out of range): the per-scan evidence a
     # mean hides at a range step, where a beam returns from a block in some scans only
     scan_rho: np.ndarray | None = None
+
+    @property
+    def cov(self) -> np.ndarray:
+        """(N, 2, 2) polar→Cartesian covariance of every point (eq. 3.4–3.8)."""
+        if self._cov is None:
+            self._cov = polar_to_cartesian_cov(self.rho, self.phi, self.sigma_rho,
+                                               self.sigma_phi)
+        return self._cov
 
 
 def valid_ranges(scans: Sequence[LaserScan], cfg: LaserConfig) -> np.ndarray:
@@ -70,11 +80,28 @@ def bearing_sigma(cfg: LaserConfig, n_scans: np.ndarray | float) -> np.ndarray:
     return np.deg2rad(cfg.sigma_phi_deg) / np.sqrt(np.asarray(n_scans, dtype=float))
 
 
+_ANGLES: dict[tuple[float, float, int], np.ndarray] = {}
+
+
+def _angles(scan: LaserScan) -> np.ndarray:
+    """``scan.angles`` (np.linspace of the scan's bearings), cached read-only per
+    (start, end, beams): every scan of a scanner has the same ones."""
+    key = (float(scan.start_angle), float(scan.end_angle), int(scan.ranges.size))
+    a = _ANGLES.get(key)
+    if a is None:
+        if len(_ANGLES) > 64:
+            _ANGLES.clear()
+        a = scan.angles
+        a.setflags(write=False)
+        _ANGLES[key] = a
+    return a
+
+
 def prepare(scans: Sequence[LaserScan], cfg: LaserConfig) -> PreparedScan:
     per_scan = valid_ranges(scans, cfg)
     rho_all, cnt = average_ranges(scans, cfg, per_scan)
     first = scans[0]
-    phi_all = first.angles
+    phi_all = _angles(first)
     ok = np.isfinite(rho_all)
     rho = rho_all[ok]
     phi = phi_all[ok]
@@ -82,7 +109,6 @@ def prepare(scans: Sequence[LaserScan], cfg: LaserConfig) -> PreparedScan:
     s_rho = cfg.sigma_rho / np.sqrt(n)  # averaging independent scans
     s_phi = bearing_sigma(cfg, n)
     pts = np.stack([rho * np.cos(phi), rho * np.sin(phi)], axis=1)
-    cov = polar_to_cartesian_cov(rho, phi, s_rho, s_phi)  # eq. 3.4–3.8
     inc = (first.end_angle - first.start_angle) / max(first.ranges.size - 1, 1)
-    return PreparedScan(rho, phi, pts, cov, s_rho, s_phi, np.nonzero(ok)[0], phi_all, rho_all,
+    return PreparedScan(rho, phi, pts, None, s_rho, s_phi, np.nonzero(ok)[0], phi_all, rho_all,
                         float(inc), len(scans), per_scan)

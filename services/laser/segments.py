@@ -76,6 +76,16 @@ def tls_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return c, u, max(float(lam), 0.0)
 
 
+def _row_median(a: np.ndarray) -> np.ndarray:
+    """``np.median(a, axis=1)`` for finite ``a`` (the same values: the middle order
+    statistic, or the mean (x + y) / 2 of the two), by one sort, without its wrappers."""
+    n = a.shape[1]
+    s = np.sort(a, axis=1)
+    if n % 2:
+        return s[:, n // 2]
+    return (s[:, n // 2 - 1] + s[:, n // 2]) / 2.0
+
+
 def lmeds_line(
     pts: np.ndarray, rng: np.random.Generator, n_pairs: int, k: float, floor: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -99,7 +109,7 @@ def lmeds_line(
     nrm = np.stack([-d[:, 1], d[:, 0]], axis=1) / ln[:, None]
     res = (pts[None, :, 0] - pts[i, None, 0]) * nrm[:, None, 0] \
         + (pts[None, :, 1] - pts[i, None, 1]) * nrm[:, None, 1]  # (pairs, n)
-    med = np.median(res**2, axis=1)
+    med = _row_median(res**2)
     b = int(np.argmin(med))
     scale = 1.4826 * (1.0 + 5.0 / max(n - 2, 1)) * np.sqrt(med[b])  # Rousseeuw's scale
     scale = max(float(scale), floor)
@@ -126,8 +136,13 @@ def _segments_of(P: np.ndarray, gidx: np.ndarray, pid: np.ndarray, off: np.ndarr
     tmax = np.maximum.reduceat(np.where(inl, t, -np.inf), off)
     p0, p1 = c + tmin[:, None] * uf, c + tmax[:, None] * uf
     mid = 0.5 * (p0 + p1)
-    return [Segment(gidx[off[q]:last[q] + 1][inl[off[q]:last[q] + 1]], mid[q], uf[q], p0[q],
-                    p1[q], float(scale[q])) for q in fin]
+    # every finished piece's inliers with one mask and one split (pieces are contiguous)
+    done = np.zeros(len(n), dtype=bool)
+    done[fin] = True
+    keep = inl & done[pid]
+    members = np.split(gidx[keep], np.cumsum(np.bincount(pid[keep], minlength=len(n))[fin])[:-1])
+    return [Segment(mb, mid[q], uf[q], p0[q], p1[q], sc)
+            for mb, q, sc in zip(members, fin.tolist(), scale[fin].tolist(), strict=True)]
 
 
 def _seg_sums(pid: np.ndarray, k: int, w: np.ndarray, x: np.ndarray, y: np.ndarray
@@ -137,11 +152,28 @@ def _seg_sums(pid: np.ndarray, k: int, w: np.ndarray, x: np.ndarray, y: np.ndarr
                  for v in (np.ones_like(x), x, y, x * x, x * y, y * y))
 
 
-def _lam_dir(n, sx, sy, sxx, sxy, syy) -> tuple[np.ndarray, np.ndarray]:
-    """TLS residual (smallest scatter eigenvalue) and line angle from the sums."""
+def _scatter(n, sx, sy, sxx, sxy, syy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centred scatter sums (cxx, cxy, cyy) from the raw sums."""
     with np.errstate(invalid="ignore", divide="ignore"):
         m = np.maximum(n, 1e-12)
-        cxx, cxy, cyy = sxx - sx * sx / m, sxy - sx * sy / m, syy - sy * sy / m
+        return sxx - sx * sx / m, sxy - sx * sy / m, syy - sy * sy / m
+
+
+def _lam(n, sx, sy, sxx, sxy, syy) -> np.ndarray:
+    """TLS residual (smallest scatter eigenvalue) from the sums: ``_lam_dir``'s first half."""
+    cxx, cxy, cyy = _scatter(n, sx, sy, sxx, sxy, syy)
+    return np.maximum(0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy**2), 0.0)
+
+
+def _dir(n, sx, sy, sxx, sxy, syy) -> np.ndarray:
+    """TLS line angle from the sums: ``_lam_dir``'s second half."""
+    cxx, cxy, cyy = _scatter(n, sx, sy, sxx, sxy, syy)
+    return 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+
+
+def _lam_dir(n, sx, sy, sxx, sxy, syy) -> tuple[np.ndarray, np.ndarray]:
+    """TLS residual (smallest scatter eigenvalue) and line angle from the sums."""
+    cxx, cxy, cyy = _scatter(n, sx, sy, sxx, sxy, syy)
     lam = np.maximum(0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy**2), 0.0)
     return lam, 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
 
@@ -159,18 +191,24 @@ def batched_lmeds(P: np.ndarray, pid: np.ndarray, off: np.ndarray, n: np.ndarray
     i = np.minimum((u1 * n[:, None]).astype(int), n[:, None] - 1)
     j = (i + 1 + np.minimum((u2 * (n[:, None] - 1)).astype(int), n[:, None] - 2)) % n[:, None]
     Px, Py = P[:, 0], P[:, 1]
-    ia, ib = off[:, None] + i, off[:, None] + j
-    ax, ay = Px[ia], Py[ia]  # (K, pairs) contiguous planes: row gathers below are cheap
+    # pairs-major from the start, (pairs, K) planes and (pairs, M) residuals, C-ordered,
+    # so that the segmented sort runs along contiguous rows (a transposed (M, pairs)
+    # product is F-ordered, and every row sort then walks strided memory)
+    ia, ib = (off[:, None] + i).T, (off[:, None] + j).T
+    ax, ay = Px[ia], Py[ia]
     dx, dy = Px[ib] - ax, Py[ib] - ay
     ln = np.hypot(dx, dy)
     lc = np.maximum(ln, 1e-12)
     nx, ny = -dy / lc, dx / lc
-    # residuals of every point to every pair line of its piece, pairs-major (pairs, M)
-    # so that the segmented sort runs along contiguous rows
-    res = ((Px[:, None] - ax[pid]) * nx[pid] + (Py[:, None] - ay[pid]) * ny[pid]).T
+    # residuals of every point to every pair line of its piece (each piece's columns
+    # repeated over its points: np.repeat(…, n, axis=1) is the gather [:, pid])
+    res = (Px - np.repeat(ax, n, axis=1)) * np.repeat(nx, n, axis=1) \
+        + (Py - np.repeat(ay, n, axis=1)) * np.repeat(ny, n, axis=1)
     r2 = res * res  # in place from here: (pairs, M) is the largest array of the search
     np.minimum(r2, 1.0, out=r2)
-    np.copyto(r2, 1.0, where=(ln <= 1e-9)[pid].T)
+    degenerate = ln <= 1e-9  # (a pair of coincident points: no line)
+    if degenerate.any():
+        np.copyto(r2, 1.0, where=np.repeat(degenerate, n, axis=1))
     r2 += 2.0 * pid
     r2.sort(axis=1)
     a_med, b_med = off + (n - 1) // 2, off + n // 2
@@ -185,10 +223,14 @@ def batched_lmeds(P: np.ndarray, pid: np.ndarray, off: np.ndarray, n: np.ndarray
     few = np.bincount(pid, weights=inl, minlength=K) < 2
     inl |= few[pid]
     x, y = P[:, 0] - P[off[pid], 0], P[:, 1] - P[off[pid], 1]
+    # the six per-piece sums of _seg_sums in one bincount (feature f in bins f·K … f·K +
+    # K − 1; each bin still adds its points in order, so the sums are the same)
+    feats = np.stack([np.ones_like(x), x, y, x * x, x * y, y * y])
+    bins = (pid + K * np.arange(6)[:, None]).ravel()
     for it in range(refits + 1):
-        sums = _seg_sums(pid, K, inl.astype(float), x, y)
-        _, ang = _lam_dir(*sums)
-        c = np.stack([sums[1], sums[2]], axis=1) / np.maximum(sums[0], 1)[:, None]
+        sums = np.bincount(bins, weights=(inl * feats).ravel(), minlength=6 * K).reshape(6, K)
+        ang = _dir(*sums)
+        c = sums[1:3].T / np.maximum(sums[0], 1)[:, None]  # centroids (K, 2)
         if it == refits:
             break
         # reweighted LS (Rousseeuw & Leroy): inliers again from the TLS line, at the same
@@ -221,17 +263,22 @@ def _end_trims(pre: np.ndarray, suf: np.ndarray, one: np.ndarray, off: np.ndarra
     t0, t1 = np.zeros(K, dtype=int), np.zeros(K, dtype=int)
     if p is None:
         return t0, t1
-    best0, best1 = np.zeros(K), np.zeros(K)
-    for k in (1, 2):
-        ok = (n - k >= max(m, 3)) & np.isfinite(one)
-        thr = chi2_quantile(p, k) * floor**2
-        rest0 = _lam_dir(*suf[:, np.minimum(off + k, off + n - 1)])[0]  # points k..n-1
-        rest1 = _lam_dir(*pre[:, np.maximum(off + n - 1 - k, off)])[0]  # points 0..n-1-k
-        g0, g1 = (one - rest0) / thr, (one - rest1) / thr
-        for t, g, b in ((t0, g0, best0), (t1, g1, best1)):
-            take = ok & (g > 1.0) & (g > b)
-            t[take], b[take] = k, g[take]
-    return t0, t1
+    # both ends and k = 1, 2 in one _lam: rows [k=1 start, k=1 end, k=2 start, k=2 end]
+    # (elementwise, so the same values as four calls)
+    last = off + n - 1
+    rest = _lam(*np.concatenate(
+        [suf[:, np.minimum(off + 1, last)], pre[:, np.maximum(last - 1, off)],  # k = 1
+         suf[:, np.minimum(off + 2, last)], pre[:, np.maximum(last - 2, off)]],  # k = 2
+        axis=1)).reshape(4, K)
+    fin = np.isfinite(one)
+    f2 = floor**2
+    g1 = (one - rest[:2]) / (chi2_quantile(p, 1) * f2)  # (2, K): start, end
+    g2 = (one - rest[2:]) / (chi2_quantile(p, 2) * f2)
+    take1 = ((n - 1 >= max(m, 3)) & fin) & (g1 > 1.0) & (g1 > 0.0)
+    b1 = np.where(take1, g1, 0.0)
+    take2 = ((n - 2 >= max(m, 3)) & fin) & (g2 > 1.0) & (g2 > b1)
+    t = np.where(take2, 2, np.where(take1, 1, 0))
+    return t[0], t[1]
 
 
 def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
@@ -260,27 +307,30 @@ def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
         leg1 = e0 & e1 & ~inl1[np.maximum(off + n - 3, off)] & (n >= 3)
         o0, o1, e0, e1 = o0 & ~leg0, o1 & ~leg0, e0 & ~leg1, e1 & ~leg1
         trimmed = o0 | e0
-        starts = starts + o0 + (o0 & o1)
-        stops = stops - e0 - (e0 & e1)
-        ok = stops - starts >= 2
-        same = (~trimmed)[ok]  # untouched pieces keep their fit; only trimmed ones refit
-        same_pts1 = (~trimmed & ok)[pid]
-        c1, u1, scale1 = c1[ok], u1[ok], scale1[ok]
-        starts, stops = starts[ok], stops[ok]
-        n, off, pid, gidx, pos = _layout(starts, stops)
-        P = points[gidx]
-        floor = np.bincount(pid, weights=sigma[gidx]) / n
-        c, u, scale = c1, u1, scale1.copy()
-        inl = np.zeros(len(pid), dtype=bool)
-        inl[same[pid]] = inl1[same_pts1]
-        if not same.all():
-            t = np.nonzero(~same)[0]
-            nt, offt, pidt, gidxt, _ = _layout(starts[t], stops[t])
-            ct, ut, inlt, sct = batched_lmeds(points[gidxt], pidt, offt, nt, rng,
-                                              cfg.lmeds_pairs, cfg.lmeds_inlier_k, floor[t],
-                                              cfg.lmeds_refits)
-            c[t], u[t], scale[t] = ct, ut, sct
-            inl[~same[pid]] = inlt
+        if not trimmed.any():  # nothing trimmed: the same pieces, layout, fits, inliers
+            c, u, scale, inl = c1, u1, scale1, inl1
+        else:
+            starts = starts + o0 + (o0 & o1)
+            stops = stops - e0 - (e0 & e1)
+            ok = stops - starts >= 2
+            same = (~trimmed)[ok]  # untouched pieces keep their fit; only trimmed ones refit
+            same_pts1 = (~trimmed & ok)[pid]
+            c1, u1, scale1 = c1[ok], u1[ok], scale1[ok]
+            starts, stops = starts[ok], stops[ok]
+            n, off, pid, gidx, pos = _layout(starts, stops)
+            P = points[gidx]
+            floor = np.bincount(pid, weights=sigma[gidx]) / n
+            c, u, scale = c1, u1, scale1.copy()
+            inl = np.zeros(len(pid), dtype=bool)
+            inl[same[pid]] = inl1[same_pts1]
+            if not same.all():
+                t = np.nonzero(~same)[0]
+                nt, offt, pidt, gidxt, _ = _layout(starts[t], stops[t])
+                ct, ut, inlt, sct = batched_lmeds(points[gidxt], pidt, offt, nt, rng,
+                                                  cfg.lmeds_pairs, cfg.lmeds_inlier_k, floor[t],
+                                                  cfg.lmeds_refits)
+                c[t], u[t], scale[t] = ct, ut, sct
+                inl[~same[pid]] = inlt
         split = np.zeros(len(n), dtype=bool)
         kbest = np.zeros(len(n), dtype=int)
         trim = np.zeros(len(n), dtype=bool)  # pieces that lose end points (then refit)
@@ -292,11 +342,13 @@ def batched_segments(points: np.ndarray, sigma: np.ndarray, starts: np.ndarray,
             cs = np.cumsum(feats, axis=1)
             base = np.where(off > 0, cs[:, np.maximum(off - 1, 0)], 0.0)  # (6, K)
             tot = cs[:, off + n - 1] - base
-            one, _ = _lam_dir(*tot)
             pre = cs - base[:, pid]  # points 0..pos of each piece
             suf = tot[:, pid] - np.concatenate([np.zeros((6, 1)), pre[:, :-1]], axis=1)
             suf = np.where(pos > 0, suf, tot[:, pid])  # points pos..n-1
-            cost = _lam_dir(*pre)[0] + _lam_dir(*suf)[0]
+            # the residuals of every piece, prefix and suffix in one (elementwise) pass
+            M = pid.size
+            lam_all = _lam(*np.concatenate([tot, pre, suf], axis=1))
+            one, cost = lam_all[:len(n)], lam_all[len(n):len(n) + M] + lam_all[len(n) + M:]
             valid = (pos >= m - 1) & (pos <= n[pid] - m)
             cost = np.where(valid, cost, np.inf)
             order = np.lexsort((cost, pid))

@@ -131,17 +131,51 @@ def block_ranges(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
     return out
 
 
+def _front_stack(model: PalletModel) -> np.ndarray:
+    """(3F, 2) [a; b; normal] of the front-row blocks' edges (pallet frame), cached."""
+    cached = model.__dict__.get("_front_stack")
+    if cached is None:
+        e = model.front_edges.ravel()
+        a_p, b_p = model.ends
+        cached = np.concatenate([a_p[e], b_p[e], model.normal[e]])
+        object.__setattr__(model, "_front_stack", cached)
+    return cached
+
+
 def front_block_ranges(phi: np.ndarray, pose: np.ndarray, model: PalletModel,
                        margin: float) -> np.ndarray:
     """(ncol, k) range of beams ``phi`` (ncol, k) to the front-row block of their row
     alone (as ``block_ranges``, one block per beam row: all the silhouette search needs)."""
     fe = model.front_edges  # (ncol, 4)
-    A, B, facing = _facing_edges(pose, model, fe.ravel())
     ncol, ne = fe.shape
+    F = ncol * ne
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    # _facing_edges' three products in one (same rows: a, b, normal of the front edges)
+    P = _front_stack(model) @ np.array([[c, -s], [s, c]]).T
+    AB = P[:2 * F] + pose[:2]
+    A, B = AB[:F], AB[F:]
+    facing = (P[2 * F:] * (A + B)).sum(axis=1) < 0
     A, B = A.reshape(ncol, 1, ne, 2), B.reshape(ncol, 1, ne, 2)
     rho = _edge_ranges(np.cos(phi)[..., None], np.sin(phi)[..., None], A, B,
                        facing.reshape(ncol, 1, ne), margin)
     return rho.min(axis=2)
+
+
+_WINDOWS: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
+
+
+def _window_consts(ncol: int, window: int) -> tuple[np.ndarray, ...]:
+    """observe's index constants (blocks, steps, offsets, positions, window starts)."""
+    hit = _WINDOWS.get((ncol, window))
+    if hit is None:
+        offs = np.arange(-window - 1, window + 1)
+        W = offs.size
+        hit = (np.arange(ncol), np.array([-1, 1]), offs, np.arange(W),
+               np.arange(2 * ncol).reshape(ncol, 2) * W)  # flat index of each window's start
+        for a in hit:
+            a.setflags(write=False)
+        _WINDOWS[(ncol, window)] = hit
+    return hit
 
 
 def observe(all_phi: np.ndarray, all_rho: np.ndarray, pose: np.ndarray, model: PalletModel,
@@ -156,29 +190,28 @@ def observe(all_phi: np.ndarray, all_rho: np.ndarray, pose: np.ndarray, model: P
     both sides at once."""
     ncol = model.n_columns
     nb = all_phi.size
-    blocks = np.arange(ncol)
+    blocks, steps, offs, ar, base = _window_consts(ncol, window)
+    W = offs.size
     c, s = np.cos(pose[2]), np.sin(pose[2])
     p = _front_corners(model)  # bearings as corner_bearing's
     phis = np.arctan2(s * p[:, 0] + c * p[:, 1] + pose[1],
                       c * p[:, 0] - s * p[:, 1] + pose[0]).reshape(ncol, 4)
     # the two extreme-bearing corners of each block and a window of beams around each
     kk = np.stack([phis.argmin(axis=1), phis.argmax(axis=1)], axis=1)  # (ncol, 2)
-    steps = np.array([-1, 1])
     cen = np.searchsorted(all_phi, phis[blocks[:, None], kk])  # (ncol, 2)
-    offs = np.arange(-window - 1, window + 1)
-    W = offs.size
-    idx = np.clip(cen[..., None] + offs, 0, nb - 1)  # (ncol, 2, W)
+    idx = np.minimum(np.maximum(cen[..., None] + offs, 0), nb - 1)  # (ncol, 2, W), clipped
     r_b = front_block_ranges(all_phi[idx.reshape(ncol, 2 * W)], pose, model,
                              0.03).reshape(idx.shape)
     meas = all_rho[idx]
     with np.errstate(invalid="ignore"):
         on = np.isfinite(r_b) & (np.abs(meas - r_b) <= tol)
     # outermost on-beam on the side the silhouette faces (step = +1: larger φ)
-    ar = np.arange(W)
-    j = np.where(steps > 0, np.where(on, ar, -1).max(axis=2), np.where(on, ar, W).min(axis=2))
+    j = np.empty((ncol, 2), dtype=int)
+    j[:, 0] = np.where(on[:, 0], ar, W).min(axis=1)  # step −1: the first on-beam
+    j[:, 1] = np.where(on[:, 1], ar, -1).max(axis=1)  # step +1: the last
     jo = j + steps
-    base = np.arange(2 * ncol).reshape(ncol, 2) * W  # flat index of each window's start
-    fj, fjo = base + np.clip(j, 0, W - 1), base + np.clip(jo, 0, W - 1)
+    fj = base + np.minimum(np.maximum(j, 0), W - 1)  # clipped (np.clip's wrapper costs more)
+    fjo = base + np.minimum(np.maximum(jo, 0), W - 1)
     i_j, i_jo = idx.ravel()[fj], idx.ravel()[fjo]
     # a step is seen only inside the window, onto a beam that is not on the block
     ok = on.any(axis=2) & (jo >= 0) & (jo < W) & ~on.ravel()[fjo] & (i_jo != i_j)
