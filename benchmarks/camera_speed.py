@@ -1,6 +1,7 @@
 """Camera identifier speed vs OpenCV 4's HOG people detector, same frames, one core.
 
     .venv/bin/python benchmarks/camera_speed.py [--frames 30] [--seed 910000] [--json OUT]
+        [--model M.npz] [--over '{"image_scale": 0.85}']
 
 Times the full pipeline (pyramid, scores, NMS, score-map fusion, covariance, rejection,
 correction) on 1024×768 simulated frames and on their 1024×250 floor-band ROI, and
@@ -63,11 +64,14 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--seed", type=int, default=910_000)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--model", default=None, help="model file (default: the committed one)")
+    ap.add_argument("--over", default="{}", help="JSON dict of DetectorConfig overrides")
     a = ap.parse_args()
     cv2.setNumThreads(1)
     roi = EvalConfig().roi
     frames = bench_frames(a.seed, a.frames)
-    idf = CameraIdentifier.load(None, deployed_detector())
+    det = DetectorConfig(**{**deployed_detector().to_dict(), **json.loads(a.over)})
+    idf = CameraIdentifier.load(a.model, det)
     res = time_pipelines(idf, frames, roi)
     res.update(cpu_times(idf, frames, roi))
     res["cpu_ratio_full_vs_opencv_hog"] = (res["cpu_ms_full_median"]

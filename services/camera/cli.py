@@ -86,6 +86,12 @@ def train_camera(
                                           help="Latent re-placement at every positive level."),
     mirror_pair: bool = typer.Option(False, "--mirror-pair/--single",
                                      help="Root filter plus its mirrored twin (mixture)."),
+    mixture: int = typer.Option(1, "--mixture", help="Mixture components K (1 = one root "
+                                "filter; 2 = normal / hard; 3 = normal / low light / backlight)."),
+    mixture_relabel: int = typer.Option(0, "--mixture-relabel",
+                                        help="Latent component relabelling rounds."),
+    mixture_hard: str = typer.Option("both", "--mixture-hard", help="K = 2: conditions of "
+                                     "component 1 (both, low_light, backlight)."),
     calibrate_only: Path | None = typer.Option(
         None, "--calibrate-only", help="Keep this model's filter (and its training record), "
         "re-run only the calibration on control images (threshold, offset regressor, eq. 5.10, "
@@ -107,6 +113,12 @@ def train_camera(
 
     from services.camera import train as T
 
+    if mixture not in (1, 2, 3) or mixture_relabel < 0:
+        raise InputError("--mixture: 1, 2 or 3; --mixture-relabel ≥ 0")
+    if mixture_hard not in ("both", "low_light", "backlight"):
+        raise InputError("--mixture-hard: both, low_light or backlight")
+    if mixture > 1 and (mirror_pair or latent_rounds):
+        raise InputError("--mixture > 1 is not combined with --mirror-pair / --latent-rounds")
     if min(pos_images, neg_images, control_images, control_neg_images) < 1 or rounds < 0:
         raise InputError("image counts must be ≥ 1 and --rounds ≥ 0")
     if not 0 <= seed < 9:
@@ -119,7 +131,8 @@ def train_camera(
                         loc_dv=loc_dv or None, loc_scale=loc_scale, mirror_pair=mirror_pair,
                         pos_levels=pos_levels, latent_per_level=latent_per_level,
                         offset_regressor=offset_regressor, p_low_light=p_low_light,
-                        p_backlight=p_backlight)
+                        p_backlight=p_backlight, mixture=mixture,
+                        mixture_relabel=mixture_relabel, mixture_hard=mixture_hard)
     if not (0 <= p_low_light and 0 <= p_backlight and p_low_light + p_backlight <= 1):
         raise InputError("--p-low-light/--p-backlight: shares in [0, 1] with sum ≤ 1")
     # The detector settings of the camera YAML (low-light denoising, fusion, rejection) are
@@ -157,7 +170,7 @@ def train_camera(
                                            p_backlight=cfg.p_backlight),
                             str(cache) if cache is not None else None)
         filt.meta = {k: v for k, v in filt.meta.items() if k == "training"
-                     or k == "mirror_pair"}
+                     or k == "mirror_pair" or k.startswith("mixture")}
     else:
         filt, info = T.train_filter(renderer, cfg, log=con.print)
     # Calibration on control images drawn like the evaluation's (thesis envelope).

@@ -196,10 +196,12 @@ class CameraIdentifier:
         planes = plane_pyramid(gray, scales, self.filt.cell, cfg.per_octave,
                                noise_eps=self.hog_setting("hog_noise_eps"),
                                noise_floor=self.hog_setting("hog_noise_floor"))
-        ws = [self.filt.weights]
-        if self.filt.meta.get("mirror_pair"):  # the mirrored twin of the root filter
-            ws.append(mirror_features(self.filt.weights))
-        maps = [score_planes_max(p, ws, self.filt.bias, self.pad) for p in planes]
+        ws, bs = self.filt.components()  # one root filter, or a mixture (model.py)
+        if self.filt.meta.get("mirror_pair"):  # the mirrored twin of every component
+            ws, bs = ws + [mirror_features(w) for w in ws], bs + bs
+        # per-component biases only for a mixture: a single filter keeps HEAD's exact path
+        biases = bs if self.filt.n_components > 1 else None
+        maps = [score_planes_max(p, ws, self.filt.bias, self.pad, biases) for p in planes]
         return scales, planes, maps
 
     def window(self, planes: np.ndarray, det: Detection) -> np.ndarray:

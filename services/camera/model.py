@@ -18,21 +18,45 @@ from services.camera.hog import N_FEAT
 @dataclass
 class RootFilter:
     """Filter weights (fh, fw, 31) and bias; the object occupies the inner box
-    ``object_cells`` = (top, left, bottom, right) in filter cells (the rest is context)."""
+    ``object_cells`` = (top, left, bottom, right) in filter cells (the rest is context).
+
+    ``extra_weights`` (K−1, fh, fw, 31) / ``extra_bias`` (K−1,): further components of a
+    Felzenszwalb mixture (2010, §"Mixture models") — equal-size root filters, each with its own
+    bias, trained jointly so their scores are comparable; the score is max_k(W_k ⋆ F + b_k).
+    None = the single root filter (component 0 = ``weights`` / ``bias``)."""
 
     weights: np.ndarray
     bias: float
     object_cells: tuple[float, float, float, float]
     cell: int = 8
     meta: dict = field(default_factory=dict)
+    extra_weights: np.ndarray | None = None
+    extra_bias: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
         return int(self.weights.shape[0]), int(self.weights.shape[1])
 
+    @property
+    def n_components(self) -> int:
+        return 1 + (0 if self.extra_weights is None else int(len(self.extra_weights)))
+
+    def components(self) -> tuple[list[np.ndarray], list[float]]:
+        """Weights and biases of every mixture component (component 0 first)."""
+        ws = [self.weights]
+        bs = [float(self.bias)]
+        if self.extra_weights is not None:
+            ws += [np.asarray(w, np.float32) for w in self.extra_weights]
+            bs += [float(b) for b in np.asarray(self.extra_bias, np.float64).reshape(-1)]
+        return ws, bs
+
     def save(self, path: str | Path) -> None:
         import json
 
+        extra = {}
+        if self.extra_weights is not None:  # mixture components (absent for one filter)
+            extra = {"extra_weights": np.asarray(self.extra_weights, np.float32),
+                     "extra_bias": np.asarray(self.extra_bias, np.float64).reshape(-1)}
         np.savez_compressed(
             path,
             weights=self.weights.astype(np.float32),
@@ -40,6 +64,7 @@ class RootFilter:
             object_cells=np.asarray(self.object_cells, dtype=np.float64),
             cell=np.int64(self.cell),
             meta=np.array(json.dumps(self.meta)),
+            **extra,
         )
 
     @classmethod
@@ -50,12 +75,21 @@ class RootFilter:
             w = z["weights"].astype(np.float32)
             if w.ndim != 3 or w.shape[2] != N_FEAT:
                 raise ValueError(f"{path}: filter shape {w.shape} is not (fh, fw, {N_FEAT})")
+            ew = eb = None
+            if "extra_weights" in z.files:
+                ew = z["extra_weights"].astype(np.float32)
+                eb = z["extra_bias"].astype(np.float64).reshape(-1)
+                if ew.ndim != 4 or ew.shape[1:] != w.shape or len(eb) != len(ew):
+                    raise ValueError(f"{path}: mixture components {ew.shape} / {eb.shape} do "
+                                     f"not match the root filter {w.shape}")
             return cls(
                 weights=w,
                 bias=float(z["bias"]),
                 object_cells=tuple(float(v) for v in z["object_cells"]),
                 cell=int(z["cell"]),
                 meta=json.loads(str(z["meta"])),
+                extra_weights=ew,
+                extra_bias=eb,
             )
 
 
@@ -90,11 +124,12 @@ def _sum_shifted(g: np.ndarray, h: int, w: int, fh: int, fw: int) -> np.ndarray:
     return out.reshape(oh, w)[:, :ow]
 
 
-def score_map_max(features: np.ndarray, weights: list[np.ndarray], bias: float = 0.0
-                  ) -> np.ndarray:
+def score_map_max(features: np.ndarray, weights: list[np.ndarray], bias: float = 0.0,
+                  biases: list[float] | None = None) -> np.ndarray:
     """Mixture score max_k (W_k ⋆ F) + b of equally sized filters (Felzenszwalb's mixture
-    with a shared bias: a filter and its mirrored twin): one BLAS product for all taps."""
-    if len(weights) == 1:
+    with a shared bias: a filter and its mirrored twin): one BLAS product for all taps.
+    ``biases`` (one per filter, mixture components): max_k (W_k ⋆ F + b_k) instead."""
+    if len(weights) == 1 and biases is None:
         return score_map(features, weights[0], bias)
     h, w, d = features.shape
     fh, fw, _ = weights[0].shape
@@ -105,14 +140,31 @@ def score_map_max(features: np.ndarray, weights: list[np.ndarray], bias: float =
     f2 = np.ascontiguousarray(features, dtype=np.float32).reshape(h * w, d)
     taps = np.concatenate([np.asarray(wk, np.float32).reshape(k, d) for wk in weights])
     g = taps @ f2.T
-    out = _sum_shifted(g[:k], h, w, fh, fw)
-    for c in range(1, len(weights)):
-        out = np.maximum(out, _sum_shifted(g[c * k:(c + 1) * k], h, w, fh, fw))
-    return out + np.float32(bias)
+    return _max_shifted(g, len(weights), h, w, fh, fw, bias, biases)
+
+
+def _max_shifted(g: np.ndarray, n: int, h: int, w: int, fh: int, fw: int, bias: float,
+                 biases: list[float] | None) -> np.ndarray:
+    """max over the n filters' shifted sums of the stacked tap planes g (n·fh·fw, h·w):
+    + a shared ``bias`` (mirrored twins), or max_k(S_k + b_k) with per-filter ``biases``."""
+    k = fh * fw
+    if biases is None:
+        out = _sum_shifted(g[:k], h, w, fh, fw)
+        for c in range(1, n):
+            out = np.maximum(out, _sum_shifted(g[c * k:(c + 1) * k], h, w, fh, fw))
+        return out + np.float32(bias)
+    if len(biases) != n:
+        raise ValueError(f"{len(biases)} biases for {n} filters")
+    out = _sum_shifted(g[:k], h, w, fh, fw) + np.float32(biases[0])
+    for c in range(1, n):
+        np.maximum(out, _sum_shifted(g[c * k:(c + 1) * k], h, w, fh, fw)
+                   + np.float32(biases[c]), out=out)
+    return out
 
 
 def score_planes_max(planes: np.ndarray, weights: list[np.ndarray], bias: float = 0.0,
-                     pad: tuple[int, int] = (0, 0)) -> np.ndarray:
+                     pad: tuple[int, int] = (0, 0), biases: list[float] | None = None
+                     ) -> np.ndarray:
     """``score_map_max`` of the features zero-padded by ``pad`` = (rows, cols), for
     channel-first features (31, h, w) (``hog.felzenszwalb_planes``).
 
@@ -120,7 +172,7 @@ def score_planes_max(planes: np.ndarray, weights: list[np.ndarray], bias: float 
     product is run only on the real cells, one feature row at a time straight into the
     zeroed padded tap-plane buffer (each output element is the same K = 31 dot product, so
     the values are bit-identical to the product over the padded map), and no padded or
-    transposed feature copy is made.
+    transposed feature copy is made. ``biases``: per-filter biases, see ``score_map_max``.
     """
     d, h0, w0 = planes.shape
     py, px = pad
@@ -135,10 +187,7 @@ def score_planes_max(planes: np.ndarray, weights: list[np.ndarray], bias: float 
     for r in range(h0):
         np.matmul(taps, planes[:, r, :], out=g[:, py + r, px:px + w0])
     g = g.reshape(taps.shape[0], h * w)
-    out = _sum_shifted(g[:k], h, w, fh, fw)
-    for c in range(1, len(weights)):
-        out = np.maximum(out, _sum_shifted(g[c * k:(c + 1) * k], h, w, fh, fw))
-    return out + np.float32(bias)
+    return _max_shifted(g, len(weights), h, w, fh, fw, bias, biases)
 
 
 def window_features(features: np.ndarray, y: int, x: int, fh: int, fw: int) -> np.ndarray:

@@ -29,7 +29,7 @@ from services.camera.hog import (
     pyramid_scales,
     to_gray,
 )
-from services.camera.model import RootFilter, score_map
+from services.camera.model import RootFilter, score_map, score_map_max
 
 TRAIN_SEED_BASE = 100_000  # scenario seeds 100000–199999: training
 CONTROL_SEED_BASE = 200_000  # 200000–299999: control / held-out validation for the report
@@ -98,6 +98,17 @@ class TrainConfig:
     # weights): the score is max(W·x, W'·x) with W' the mirrored W; each positive is oriented
     # by the sign of its yaw, then (latent) by whichever twin scores it higher.
     mirror_pair: bool = False
+    # Mixture of appearance components (Felzenszwalb et al. 2010, "Mixture models"): K
+    # equal-size root filters with their own biases, trained jointly (``fit_mixture_svm``);
+    # detection scores max_k(W_k ⋆ F + b_k). Each training positive starts in the component of
+    # its rendered condition (``mixture_component``: K = 2 normal / hard, K = 3 normal / low
+    # light / backlight — a training label only, never used at detection), then
+    # ``mixture_relabel`` rounds move every positive to the component scoring it highest.
+    mixture: int = 1
+    mixture_relabel: int = 0
+    mixture_hard: str = "both"  # K = 2: the conditions of component 1 ("both", "backlight",
+    # "low_light"; the other hard condition then stays with the normal faces)
+    mixture_min_positives: int = 50  # a relabelling that leaves a component fewer is skipped
     thr_margin: float = 0.15  # calibration: threshold above the best accepted clutter score
     thr_quantile: float = 0.10  # … but at most this quantile of the control pallet scores
     low_light_mean: float | None = None  # the detector's low-light denoising, also in training
@@ -133,6 +144,34 @@ def sample_conditions(rng: np.random.Generator, p_low_light: float = 0.15,
     if rng.random() < 0.2:
         c["motion_blur_px"] = float(rng.uniform(1.0, 4.0))
     return c
+
+
+MIXTURE_NAMES = {1: ("all",), 2: ("normal", "hard"), 3: ("normal", "low_light", "backlight")}
+
+
+def mixture_names(k: int, hard: str = "both") -> tuple[str, ...]:
+    if k == 2 and hard != "both":
+        return ("other", hard)
+    return MIXTURE_NAMES[k]
+
+
+def mixture_component(conditions: dict[str, Any], k: int, hard: str = "both") -> int:
+    """Initial component of a training positive from its rendered condition (K = 1: 0;
+    K = 2: normal 0, low light / backlight 1 — or only the ``hard`` one of them;
+    K = 3: normal 0, low light 1, backlight 2)."""
+    if k not in MIXTURE_NAMES:
+        raise ValueError(f"mixture: K = {k} not in {sorted(MIXTURE_NAMES)}")
+    if hard not in ("both", "low_light", "backlight"):
+        raise ValueError(f"mixture_hard: {hard!r} not in both / low_light / backlight")
+    if k == 1:
+        return 0
+    if k == 2 and hard != "both":
+        return int(bool(conditions.get(hard)))
+    if conditions.get("low_light"):
+        return 1
+    if conditions.get("backlight"):
+        return 2 if k == 3 else 1
+    return 0
 
 
 def sim_renderer(distance: tuple[float, float] = (1.0, 6.0),
@@ -388,10 +427,14 @@ def negative_windows(levels: list[Level], sample: Sample, fshape: tuple[int, int
                      bias: float = 0.0, min_score: float = -1.0, cell: int = 8,
                      near: int = 0, max_iou: float = 0.5,
                      weights2: np.ndarray | None = None,
-                     loc: tuple[float, float, float] | None = None) -> list[np.ndarray]:
+                     loc: tuple[float, float, float] | None = None,
+                     components: tuple[list[np.ndarray], list[float]] | None = None
+                     ) -> list[np.ndarray]:
     """Negative windows: random (weights None) or the highest-scoring ones above
     ``min_score`` under the current filter (hard negatives). ``near`` extra random
-    windows are drawn among the misaligned windows on the pallets (IoU 0.1–0.5)."""
+    windows are drawn among the misaligned windows on the pallets (IoU 0.1–0.5).
+    ``components`` (weights, biases of a mixture): hard negatives are mined against the
+    mixture score max_k(W_k ⋆ F + b_k) (``weights`` is then only the "mine" switch)."""
     fh, fw = fshape
     cands = []  # (score, level, y, x)
     near_c = []
@@ -411,7 +454,10 @@ def negative_windows(levels: list[Level], sample: Sample, fshape: tuple[int, int
                 for j in rng.choice(idx, size=k, replace=False):
                     cands.append((0.0, li, int(j) // (ww - fw + 1), int(j) % (ww - fw + 1)))
         else:
-            s = score_map(lv.features, weights, bias).reshape(-1)
+            if components is not None:
+                s = score_map_max(lv.features, components[0], biases=components[1]).reshape(-1)
+            else:
+                s = score_map(lv.features, weights, bias).reshape(-1)
             if weights2 is not None:  # mixture score: max over the two twins
                 s = np.maximum(s, score_map(lv.features, weights2, bias).reshape(-1))
             idx = np.flatnonzero(ok & (s > min_score))
@@ -438,6 +484,44 @@ def fit_svm(X: np.ndarray, y: np.ndarray, C: float, pos_weight: float, seed: int
                     max_iter=4000, dual=True, tol=1e-4)
     clf.fit(X, y)
     return clf.coef_.ravel().astype(np.float32), float(clf.intercept_[0])
+
+
+def fit_mixture_svm(Xp: np.ndarray, zp: np.ndarray, Xn: np.ndarray, k: int, C: float,
+                    pos_weight: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Joint linear SVM of a K-component mixture: (K, D) weights and (K,) biases.
+
+    The joint problem's feature vector is one-hot(component) ⊗ [window features, 1] (a bias
+    per component); a positive sits in its component's block, every negative in every block
+    (it must score ≤ −1 under each component — the hinge sum that bounds the hinge of the
+    max, as in Felzenszwalb's data-mined latent SVM with the negatives' latent component
+    free). Blocks then share no coordinate and the L2 regulariser is a sum over blocks, so
+    the joint optimum is exactly K liblinear problems with the same C, class weights and
+    negatives — solved one after the other, without materialising K copies of the negative
+    cache (tests/camera/test_camera_mixture.py checks this against the literal joint SVM).
+    Same C, same negatives and one margin scale make the component scores comparable."""
+    zp = np.asarray(zp)
+    W = np.zeros((k, Xp.shape[1]), np.float32)
+    b = np.zeros(k, np.float64)
+    for c in range(k):
+        Xc = Xp[zp == c]
+        if not len(Xc):
+            raise RuntimeError(f"mixture component {c} has no positives")
+        X = np.vstack([Xc, Xn])
+        y = np.r_[np.ones(len(Xc), np.int64), np.zeros(len(Xn), np.int64)]
+        W[c], b[c] = fit_svm(X, y, C, pos_weight, seed)
+    return W, b
+
+
+def relabel_components(Xp: np.ndarray, W: np.ndarray, b: np.ndarray, z: np.ndarray,
+                       min_positives: int) -> tuple[np.ndarray, dict[str, Any]]:
+    """Latent component of every positive (Felzenszwalb et al. 2010 §4.2, the mixture's
+    latent variable): the component scoring it highest. Kept unchanged when that would
+    leave a component with fewer than ``min_positives`` (a collapsing mixture)."""
+    z_new = np.argmax(Xp @ W.T + b, axis=1)
+    counts = np.bincount(z_new, minlength=len(W))
+    ok = bool(counts.min() >= min_positives)
+    return (z_new if ok else z), {"moved": int(np.sum(z_new != z)), "counts": counts.tolist(),
+                                  "applied": ok}
 
 
 def train_filter(renderer: Renderer, cfg: TrainConfig,
@@ -471,10 +555,14 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
         X4 = X.reshape(len(X), fshape[0], fshape[1], -1)
         return np.ascontiguousarray(X4[:, :, ::-1][..., MIRROR_CHANNELS]).reshape(len(X), -1)
 
-    P, N = [], []
+    K = int(cfg.mixture)
+    if K > 1 and (cfg.mirror_pair or cfg.latent_rounds):
+        raise ValueError("mixture: not combined with mirror_pair or latent placement")
+    P, N, Z = [], [], []  # Z: mixture component of every positive window
     for s in pos_imgs:
         lv = pyr(s)
         sel = (s.yaws >= 0) if cfg.mirror_pair else None
+        n0 = len(P)
         P += positive_windows(lv, s, fshape, n_levels=cfg.pos_levels, faces=sel)
         N += negative_windows(lv, s, fshape, rng, cfg.random_per_image // 2,
                               near=cfg.near_per_image, max_iou=cfg.neg_max_iou, loc=loc)
@@ -484,6 +572,7 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
             fs = flip_sample(s)
             P += positive_windows(pyr(fs), fs, fshape, n_levels=cfg.pos_levels,
                                   faces=(fs.yaws > 0) if cfg.mirror_pair else None)
+        Z += [mixture_component(s.conditions, K, cfg.mixture_hard)] * (len(P) - n0)
     for s in neg_imgs:
         N += negative_windows(pyr(s), s, fshape, rng, cfg.random_per_image,
                               max_iou=cfg.neg_max_iou, loc=loc)
@@ -491,6 +580,7 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
         raise RuntimeError(f"no training windows (positives {len(P)}, negatives {len(N)})")
     Xp = np.array(P, np.float32)
     Xn = np.array(N, np.float32)
+    zp = np.array(Z, np.int64)
     if cfg.mirror_pair:  # the twin must reject the mirrored negatives too
         Xn = np.vstack([Xn, mirror_rows(Xn)])
     n_random = len(Xn)
@@ -501,11 +591,38 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
         y = np.r_[np.ones(len(Xp), np.int64), np.zeros(len(Xn), np.int64)]
         return fit_svm(X, y, cfg.C, cfg.pos_weight, cfg.seed)
 
+    Wm = bm = None  # mixture weights (K, D) / biases (K,); component 0 is also w, b
+
+    def fit_mix() -> tuple[np.ndarray, float]:
+        nonlocal Wm, bm
+        Wm, bm = fit_mixture_svm(Xp, zp, Xn, K, cfg.C, cfg.pos_weight, cfg.seed)
+        return Wm[0], float(bm[0])
+
+    def max_score(X: np.ndarray) -> np.ndarray:
+        return X @ w + b if K == 1 else (X @ Wm.T + bm).max(axis=1)
+
+    def comps() -> tuple[list[np.ndarray], list[float]] | None:
+        if K == 1:
+            return None
+        return [v.reshape(fshape[0], fshape[1], -1) for v in Wm], [float(v) for v in bm]
+
+    if K > 1:
+        fit = fit_mix  # noqa: F811 — the joint mixture SVM replaces the single filter
+        names = mixture_names(K, cfg.mixture_hard)
+        log("mixture: positives per component " + ", ".join(
+            f"{n} {int(np.sum(zp == c))}" for c, n in enumerate(names)))
     w, b = fit()
     rounds = []
+    relabels = []
     for r in range(cfg.mining_rounds):
         W = w.reshape(fshape[0], fshape[1], -1)
         W2 = mirror_features(W) if cfg.mirror_pair else None
+        if K > 1 and r < cfg.mixture_relabel:
+            zp, rec = relabel_components(Xp, Wm, bm, zp, cfg.mixture_min_positives)
+            relabels.append({"round": r + 1, **rec})
+            log(f"relabel {r + 1}: {rec['moved']} positives moved, counts {rec['counts']}"
+                + ("" if rec["applied"] else " (skipped: a component too small)"))
+        mix = comps()
         hard = []
         latent = r < cfg.latent_rounds
         if latent:
@@ -516,7 +633,8 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
         for s in pos_imgs:
             lv = pyr(s)
             hard += negative_windows(lv, s, fshape, rng, cfg.mining_per_image, W, b, -1.0,
-                                     max_iou=cfg.neg_max_iou, loc=loc, weights2=W2)
+                                     max_iou=cfg.neg_max_iou, loc=loc, weights2=W2,
+                                     components=mix)
             if latent and cfg.mirror_pair:
                 # latent orientation: per face, the better of the window and its mirror
                 fs = flip_sample(s)
@@ -535,7 +653,8 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
             Xp = np.array(P, np.float32)
         for s in neg_imgs:
             hard += negative_windows(pyr(s), s, fshape, rng, cfg.mining_per_image, W, b, -1.0,
-                                     max_iou=cfg.neg_max_iou, loc=loc, weights2=W2)
+                                     max_iou=cfg.neg_max_iou, loc=loc, weights2=W2,
+                                     components=mix)
         if hard:
             H = np.array(hard, np.float32)
             if cfg.mirror_pair:
@@ -543,7 +662,7 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
             Xn = np.vstack([Xn, H])
             # Keep the negative cache bounded (Felzenszwalb: shrink by easy examples).
             if len(Xn) > 60_000:
-                sc = Xn @ w + b
+                sc = max_score(Xn)
                 Xn = Xn[np.argsort(-sc)[:60_000]]
         rounds.append({"round": r + 1, "hard_negatives": len(hard), "negatives": len(Xn),
                        "latent_positives": int(len(Xp)) if latent else None})
@@ -551,12 +670,19 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
         w, b = fit()
     W = w.reshape(fshape[0], fshape[1], -1)
     filt = RootFilter(W, b, OBJECT_CELLS, 8, {"mirror_pair": True} if cfg.mirror_pair else {})
+    if K > 1:
+        filt.extra_weights = np.ascontiguousarray(Wm[1:].reshape(K - 1, *W.shape))
+        filt.extra_bias = np.asarray(bm[1:], np.float64)
+        filt.meta.update({"mixture": K,
+                          "mixture_components": list(mixture_names(K, cfg.mixture_hard)),
+                          "mixture_positives": np.bincount(zp, minlength=K).tolist(),
+                          "mixture_relabel": relabels})
     info = {
         "positive_images": len(pos_imgs), "negative_images": len(neg_imgs),
         "positive_windows": int(len(Xp)), "random_negative_windows": int(n_random),
         "final_negative_windows": int(len(Xn)), "mining": rounds,
-        "train_accuracy_pos": float(np.mean(Xp @ w + b > 0)),
-        "train_accuracy_neg": float(np.mean(Xn @ w + b < 0)),
+        "train_accuracy_pos": float(np.mean(max_score(Xp) > 0)),
+        "train_accuracy_neg": float(np.mean(max_score(Xn) < 0)),
         "seconds_render": t_render, "seconds_total": time.perf_counter() - t0,
         "train_scenario_seeds": [TRAIN_SEED_BASE + cfg.seed * 10_000,
                                  TRAIN_SEED_BASE + cfg.seed * 10_000 + 5_000
@@ -758,12 +884,12 @@ def control_statistics(filt: RootFilter, info: dict[str, Any], base: dict[str, A
                        ) -> dict[str, Any]:
     """Run the calibrated detector on the control pallet images and count like
     ``forksight eval camera`` (all images and per split; ``split`` 0 = A, 1 = B)."""
+    from dataclasses import replace
+
     from services.camera.evaluate import EvalConfig, condition_key, score_image
     from services.camera.identifier import CameraIdentifier, DetectorConfig
-    from services.camera.model import RootFilter as _RF
 
-    meta = {**filt.meta, **info}
-    f2 = _RF(filt.weights, filt.bias, filt.object_cells, filt.cell, meta)
+    f2 = replace(filt, meta={**filt.meta, **info})  # keeps the mixture components
     idf = CameraIdentifier(f2, DetectorConfig(**{
         "image_scale": cfg.image_scale, "min_scale": cfg.min_scale,
         "per_octave": cfg.per_octave, **(base or {})}))
