@@ -47,6 +47,9 @@ def gradient_floor(mag: np.ndarray) -> float:
     return float(np.median(mag[::4, ::4])) if mag.size else 0.0
 
 
+_HIST_BAND_CELLS = 16  # cell rows per bincount band (``_histograms``)
+
+
 def _histograms(gray: np.ndarray, cell: int, floor_k: float | None, want_floor: bool
                 ) -> tuple[np.ndarray, float]:
     """``cell_histograms`` plus the level's gradient floor g (``gradient_floor``, 0 unless
@@ -62,6 +65,24 @@ def _histograms(gray: np.ndarray, cell: int, floor_k: float | None, want_floor: 
     if floor_k is not None and floor_k > 0 and gfl > 0:
         np.subtract(mag, np.float32(floor_k * gfl), out=mag)
         np.maximum(mag, np.float32(0.0), out=mag)
+    # Bands of whole cell rows (16): every cell's votes lie in one band and keep their order
+    # (the w0 halves in pixel order, then the w1 halves), so each float64 bin sum is the same
+    # sequence of additions as one bincount over the frame — same bits (tested) — while the
+    # per-band buffers stay in cache.
+    hc, wc = h // cell, w // cell
+    out = np.empty((hc, wc, N_SIGNED), np.float32)
+    band = _HIST_BAND_CELLS * cell
+    for r0 in range(0, h, band):
+        r1 = min(r0 + band, h)
+        out[r0 // cell:r1 // cell] = _band_histograms(ang[r0:r1], mag[r0:r1], cell)
+    return out, gfl
+
+
+
+def _band_histograms(ang: np.ndarray, mag: np.ndarray, cell: int) -> np.ndarray:
+    """(rows/cell, cols/cell, 18) float64 soft-binned histograms of one band of whole cell
+    rows (``ang``, ``mag``: contiguous row slices; both are overwritten)."""
+    h, w = ang.shape
     b = ang.reshape(-1)
     b *= np.float32(N_SIGNED / (2 * np.pi))
     # ONE np.bincount over both soft-binning halves, in intp/float64 buffers filled in place
@@ -85,19 +106,23 @@ def _histograms(gray: np.ndarray, cell: int, floor_k: float | None, want_floor: 
     hist = np.bincount(idx, weights=wts, minlength=n + 1)[:n]
     hist = hist.reshape(h // cell, w // cell, nb)
     hist[:, :, 0] += hist[:, :, N_SIGNED]
-    return hist[:, :, :N_SIGNED].astype(np.float32), gfl
+    return hist[:, :, :N_SIGNED]
 
 
 def _normalisers(hist: np.ndarray, eps: float = 1e-4) -> tuple[np.ndarray, list[np.ndarray]]:
     """Unsigned sums (Hc, Wc, 9) and the four 1/‖block‖ maps of every interior cell;
     ``eps`` is added to every block energy (``noise_energy``: a noise-scaled ε)."""
     unsigned = hist[:, :, :9] + hist[:, :, 9:]
-    energy = np.einsum("ijk,ijk->ij", unsigned, unsigned)
+    return unsigned, _block_norms(np.einsum("ijk,ijk->ij", unsigned, unsigned), eps)
+
+
+def _block_norms(energy: np.ndarray, eps: float) -> list[np.ndarray]:
+    """The four 1/‖block‖ maps of every interior cell from the (Hc, Wc) cell energies."""
     # Energy of each 2×2 block whose top-left cell is (i, j).
     blk = energy[:-1, :-1] + energy[1:, :-1] + energy[:-1, 1:] + energy[1:, 1:]
     inv = (1.0 / np.sqrt(blk + eps)).astype(np.float32)
     # For interior cell (i, j) the four blocks have top-left (i-1|i, j-1|j).
-    return unsigned, [inv[:-1, :-1], inv[:-1, 1:], inv[1:, :-1], inv[1:, 1:]]
+    return [inv[:-1, :-1], inv[:-1, 1:], inv[1:, :-1], inv[1:, 1:]]
 
 
 def felzenszwalb_features(hist: np.ndarray, eps: float = 1e-4) -> np.ndarray:
@@ -164,6 +189,63 @@ def felzenszwalb_planes(hist: np.ndarray, eps: float = 1e-4) -> np.ndarray:
         np.copyto(ts, t[:N_SIGNED].reshape(N_SIGNED, -1).T)
         out[27 + k] = (ts @ ones).reshape(ho, wo)
     np.multiply(acc, np.float32(0.5), out=out[:27])
+    return out
+
+
+def planes_from_chw(hist: np.ndarray, eps: float = 1e-4) -> np.ndarray:
+    """``felzenszwalb_planes`` of channel-first histograms (18, Hc, Wc) → (31, Hc-2, Wc-2),
+    the detection hot path. Bit-identical (tested): every float32 product, truncation and sum
+    is the same operation in the same order; only the data movement differs — the histograms
+    are already channel-first (no HWC→CHW copies), the block energies are the same einsum on a
+    cv2.transpose'd (cells, 9) copy, the (cells, 18) texture operand of the same BLAS call is
+    a cv2.transpose, and the truncation min(·, 0.2) is cv2.threshold(THRESH_TRUNC) (the same
+    value for every finite input — the features are finite — and ≈ 4× faster than numpy's
+    NaN-propagating np.minimum with a scalar)."""
+    _, hc, wc = hist.shape
+    ho, wo = max(hc - 2, 0), max(wc - 2, 0)
+    if ho == 0 or wo == 0:
+        return np.zeros((N_FEAT, ho, wo), np.float32)
+    unsigned = hist[:9] + hist[9:]
+    uh = cv2.transpose(unsigned.reshape(9, hc * wc))  # (cells, 9), the einsum's HWC operand
+    norms = _block_norms(np.einsum("ij,ij->i", uh, uh).reshape(hc, wc), eps)
+    out = np.empty((N_FEAT, ho, wo), np.float32)
+    acc = out[:27]
+    # Contiguous interior copies, so each product below is ONE long broadcast inner loop
+    # (a (27, ho, wo) view × (ho, wo) view would run numpy's inner loop per row of wo cells).
+    hsu = np.empty((27, ho * wo), np.float32)
+    hsu[:N_SIGNED].reshape(N_SIGNED, ho, wo)[...] = hist[:, 1:-1, 1:-1]
+    hsu[N_SIGNED:].reshape(9, ho, wo)[...] = unsigned[:, 1:-1, 1:-1]
+    t = np.empty((27, ho, wo), np.float32)
+    t1 = t.reshape(27, ho * wo)
+    t2 = t.reshape(27 * ho, wo)
+    ones = np.full(N_SIGNED, 0.2357, np.float32)
+    for k, nk in enumerate(norms):
+        np.multiply(hsu, np.ascontiguousarray(nk).reshape(ho * wo), out=t1)
+        cv2.threshold(t2, 0.2, 0.2, cv2.THRESH_TRUNC, dst=t2)  # min(·, 0.2) in float32
+        if k == 0:
+            np.add(t, np.float32(0.0), out=acc)  # = 0 + t, the reference's zero start
+        else:
+            acc += t
+        ts = cv2.transpose(t[:N_SIGNED].reshape(N_SIGNED, ho * wo))  # (cells, 18) row-major
+        out[27 + k] = (ts @ ones).reshape(ho, wo)
+    acc *= np.float32(0.5)
+    return out
+
+
+def _resize_planes(parts: list[np.ndarray], w: int, h: int, gain: float) -> np.ndarray:
+    """``_resize_channels`` into a channel-first (C, h, w) map: the same ≤4-channel
+    INTER_AREA resizes of the split (H, W, C) map, each result cv2.transpose'd straight into
+    its output planes (a pure copy), times ``gain`` — the same values (tested)."""
+    c_total = sum(p.shape[2] for p in parts)
+    out = np.empty((c_total, h, w), np.float32)
+    c = 0
+    for p in parts:
+        n = p.shape[2]
+        r = cv2.resize(p, (w, h), interpolation=cv2.INTER_AREA).reshape(h * w, n)
+        cv2.transpose(r, dst=out[c:c + n].reshape(n, h * w))
+        c += n
+    if gain != 1.0:
+        out *= np.float32(gain)
     return out
 
 
@@ -238,10 +320,11 @@ def noise_energy(beta: float | None, floor: float, cell: int = 8) -> float:
 
 def _pyramid_histograms(
     gray: np.ndarray, scales: list[float], cell: int, per_octave: int, fast: bool,
-    noise_eps: float | None = None, noise_floor: float | None = None,
+    noise_eps: float | None = None, noise_floor: float | None = None, chw: bool = False,
 ) -> Iterator[tuple[float, np.ndarray, bool, float]]:
     """(scale, cell histograms, exact, normalisation ε) for every level — see
-    ``feature_pyramid``. Resampled levels inherit the octave's ε times the histogram gain²."""
+    ``feature_pyramid``. Resampled levels inherit the octave's ε times the histogram gain².
+    ``chw``: histograms channel-first (18, Hc, Wc), the same values (``plane_pyramid``)."""
     parts: list[np.ndarray] | None = None
     s_oct = 1.0
     eps_oct = 1e-4
@@ -252,13 +335,17 @@ def _pyramid_histograms(
             hist, gfl = _histograms(img, cell, noise_floor, want)
             parts, s_oct = _split4(hist), s
             eps_oct = noise_energy(noise_eps, gfl, cell)
+            if chw:  # a pure copy; the cell-major bincount is the cache-friendly one
+                hc, wc = hist.shape[:2]
+                hist = cv2.transpose(hist.reshape(hc * wc, N_SIGNED)).reshape(N_SIGNED, hc, wc)
             yield s, hist, True, eps_oct
         else:
             r = s / s_oct
             hh = int(gray.shape[0] * s) // cell
             ww = int(gray.shape[1] * s) // cell
             eps = eps_oct / r**4 if want else 1e-4
-            yield s, _resize_channels(parts, ww, hh, 1.0 / r**2), False, eps
+            resize = _resize_planes if chw else _resize_channels
+            yield s, resize(parts, ww, hh, 1.0 / r**2), False, eps
 
 
 def feature_pyramid(
@@ -285,10 +372,11 @@ def plane_pyramid(
     fast: bool = True, noise_eps: float | None = None, noise_floor: float | None = None,
 ) -> list[np.ndarray]:
     """``feature_pyramid`` as channel-first planes (``felzenszwalb_planes``), the layout the
-    dense filter product consumes directly (detection hot path)."""
-    return [felzenszwalb_planes(hist, eps)
+    dense filter product consumes directly (detection hot path); built channel-first from the
+    histograms on (``planes_from_chw``), bit-identical to the HWC reference (tested)."""
+    return [planes_from_chw(hist, eps)
             for _, hist, _, eps in _pyramid_histograms(
-                gray, scales, cell, per_octave, fast, noise_eps, noise_floor)]
+                gray, scales, cell, per_octave, fast, noise_eps, noise_floor, chw=True)]
 
 
 def gamma_compress(gray: np.ndarray, gamma: float | None) -> np.ndarray:
@@ -301,13 +389,33 @@ def gamma_compress(gray: np.ndarray, gamma: float | None) -> np.ndarray:
     return (np.power(g, np.float32(gamma)) * np.float32(255.0)).astype(np.float32)
 
 
-def denoise_low_light(gray: np.ndarray, mean_below: float | None, sigma: float) -> np.ndarray:
+def _rows(gray: np.ndarray, rows: tuple[int, int] | None) -> np.ndarray:
+    return gray if rows is None else gray[rows[0]:rows[1]]
+
+
+def _blur(gray: np.ndarray, sigma: float, rows: tuple[int, int] | None) -> np.ndarray:
+    """Gaussian blur of the frame, or only of its rows [v0, v1) (a region of interest): the
+    band is blurred with a margin of one kernel size on either side (clipped to the frame, so
+    the frame's own border handling applies where the margin reaches it) and cut — the rows
+    kept see exactly the source rows and arithmetic of the whole-frame blur (tested)."""
+    if rows is None:
+        return cv2.GaussianBlur(np.asarray(gray, np.float32), (0, 0), sigma)
+    v0, v1 = rows
+    ksize = int(round(sigma * 8 + 1)) | 1  # OpenCV's size for (0, 0) on float32 images
+    a, b = max(v0 - ksize, 0), min(v1 + ksize, gray.shape[0])
+    band = cv2.GaussianBlur(np.asarray(gray[a:b], np.float32), (0, 0), sigma)
+    return band[v0 - a:v1 - a]
+
+
+def denoise_low_light(gray: np.ndarray, mean_below: float | None, sigma: float,
+                      rows: tuple[int, int] | None = None) -> np.ndarray:
     """HOG is gain-invariant, so a dark frame fails on sensor noise, not on contrast: a frame
     whose mean grey level is below ``mean_below`` is smoothed with a Gaussian of ``sigma`` px
-    (the same step in training and detection, so the filter sees what it will be shown)."""
+    (the same step in training and detection, so the filter sees what it will be shown).
+    ``rows``: return only these rows (the decision is still the whole frame's)."""
     if mean_below is None or sigma <= 0 or float(gray.mean()) >= mean_below:
-        return gray
-    return cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sigma)
+        return _rows(gray, rows)
+    return _blur(gray, sigma, rows)
 
 
 _IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
@@ -327,18 +435,19 @@ def estimate_noise(gray: np.ndarray) -> float:
 
 
 def denoise_by_noise(gray: np.ndarray, k: float | None, min_noise: float,
-                     max_sigma: float) -> np.ndarray:
+                     max_sigma: float, rows: tuple[int, int] | None = None) -> np.ndarray:
     """Denoising chosen by the measured noise (``estimate_noise``), not by a lighting flag:
     HOG's block normalisation is gain-invariant, so what fails in a dark frame is the
     signal-to-noise ratio. A frame whose noise σ̂ ≥ ``min_noise`` grey levels is smoothed with
     a Gaussian of min(k·σ̂, ``max_sigma``) px (white noise falls ∝ 1/σ_blur), the same step in
-    training and detection. ``k`` None = off."""
+    training and detection. ``k`` None = off. ``rows``: return only these rows (the noise is
+    still measured on the whole frame)."""
     if k is None or k <= 0:
-        return gray
+        return _rows(gray, rows)
     sn = estimate_noise(gray)
     if sn < min_noise:
-        return gray
-    return cv2.GaussianBlur(np.asarray(gray, np.float32), (0, 0), min(k * sn, max_sigma))
+        return _rows(gray, rows)
+    return _blur(gray, min(k * sn, max_sigma), rows)
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

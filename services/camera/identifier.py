@@ -289,16 +289,18 @@ class CameraIdentifier:
         ``debug`` adds each detection's feature window (offset-regressor training)."""
         if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim not in (2, 3):
             raise InputError("image: expected an HxW or HxWx3 uint8 array")
-        gray = preprocess(to_gray(image_bgr), self.config,
-                          gamma=self.hog_setting("hog_gamma"))
+        gray = to_gray(image_bgr)
         v_off = 0
+        rows = None
         if self.config.roi is not None:
             v0, v1 = self.config.roi
             v1 = min(v1, gray.shape[0])
             if v0 >= v1:
                 raise InputError(f"roi {self.config.roi} outside the {gray.shape[0]}-row image")
-            gray = gray[v0:v1]
+            rows = (v0, v1)
             v_off = v0
+        # Denoising decided on the whole frame, computed on the ROI rows only (same values).
+        gray = preprocess(gray, self.config, gamma=self.hog_setting("hog_gamma"), rows=rows)
         scales, planes, maps = self.score_pyramid_planes(gray)
         dets = nms(self.raw_detections(scales, maps), self.config.nms_overlap)
         dets = dets[: self.config.max_detections]
@@ -336,16 +338,18 @@ class CameraIdentifier:
         return out
 
 
-def preprocess(gray: np.ndarray, cfg: Any, gamma: float | None = None) -> np.ndarray:
+def preprocess(gray: np.ndarray, cfg: Any, gamma: float | None = None,
+               rows: tuple[int, int] | None = None) -> np.ndarray:
     """The denoising step before the pyramid, identical in training and detection (``cfg``:
     a DetectorConfig or TrainConfig): by measured noise when ``noise_blur_k`` is set, else by
     the mean grey level (``low_light_mean``); then the optional gamma (``gamma``, else
-    ``cfg.hog_gamma``)."""
+    ``cfg.hog_gamma``). ``rows`` = (v0, v1): only those rows of the result (the ROI), the
+    same values as cutting the whole preprocessed frame."""
     k = getattr(cfg, "noise_blur_k", None)
     if k is not None:
-        out = denoise_by_noise(gray, k, cfg.noise_blur_min, cfg.noise_blur_max)
+        out = denoise_by_noise(gray, k, cfg.noise_blur_min, cfg.noise_blur_max, rows)
     else:
-        out = denoise_low_light(gray, cfg.low_light_mean, cfg.low_light_blur)
+        out = denoise_low_light(gray, cfg.low_light_mean, cfg.low_light_blur, rows)
     return gamma_compress(out, gamma if gamma is not None else getattr(cfg, "hog_gamma", None))
 
 

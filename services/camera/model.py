@@ -106,14 +106,19 @@ def score_map(features: np.ndarray, weights: np.ndarray, bias: float = 0.0) -> n
     return _sum_shifted(taps @ f2.T, h, w, fh, fw) + np.float32(bias)
 
 
-def _sum_shifted(g: np.ndarray, h: int, w: int, fh: int, fw: int) -> np.ndarray:
+def _sum_shifted(g: np.ndarray, h: int, w: int, fh: int, fw: int, plane: int | None = None,
+                 ow: int | None = None) -> np.ndarray:
     """Σ_(dy,dx) plane_(dy,dx)[y+dy, x+dx] for g = (fh·fw, h·w) tap planes, in ONE numpy
     reduction: in the flat layout, tap t = dy·fw + dx at output pixel p = y·w + x sits at
-    t·hw + p + dy·w + dx = p + dy·(fw·hw + w) + dx·(hw + 1), a fixed-stride 3-D view."""
+    t·hw + p + dy·w + dx = p + dy·(fw·hw + w) + dx·(hw + 1), a fixed-stride 3-D view.
+    ``plane`` (default h·w): the flat length of one tap plane (rows of period ``w``, plus a
+    tail); ``ow`` (default w − fw + 1): the output row length (``score_planes_max``'s
+    shared-gap layout)."""
     from numpy.lib.stride_tricks import as_strided
 
-    oh, ow = h - fh + 1, w - fw + 1
-    hw = h * w
+    oh = h - fh + 1
+    ow = w - fw + 1 if ow is None else ow
+    hw = h * w if plane is None else plane
     n = (oh - 1) * w + ow  # last valid output pixel + 1 (all reads stay inside g)
     it = g.itemsize
     g = np.ascontiguousarray(g)
@@ -144,21 +149,26 @@ def score_map_max(features: np.ndarray, weights: list[np.ndarray], bias: float =
 
 
 def _max_shifted(g: np.ndarray, n: int, h: int, w: int, fh: int, fw: int, bias: float,
-                 biases: list[float] | None) -> np.ndarray:
-    """max over the n filters' shifted sums of the stacked tap planes g (n·fh·fw, h·w):
-    + a shared ``bias`` (mirrored twins), or max_k(S_k + b_k) with per-filter ``biases``."""
+                 biases: list[float] | None, plane: int | None = None,
+                 ow: int | None = None) -> np.ndarray:
+    """max over the n filters' shifted sums of the stacked tap planes g (n·fh·fw, plane):
+    + a shared ``bias`` (mirrored twins), or max_k(S_k + b_k) with per-filter ``biases``;
+    ``plane`` / ``ow``: see ``_sum_shifted``."""
     k = fh * fw
+
+    def ssum(c: int) -> np.ndarray:
+        return _sum_shifted(g[c * k:(c + 1) * k], h, w, fh, fw, plane, ow)
+
     if biases is None:
-        out = _sum_shifted(g[:k], h, w, fh, fw)
+        out = ssum(0)
         for c in range(1, n):
-            out = np.maximum(out, _sum_shifted(g[c * k:(c + 1) * k], h, w, fh, fw))
+            out = np.maximum(out, ssum(c))
         return out + np.float32(bias)
     if len(biases) != n:
         raise ValueError(f"{len(biases)} biases for {n} filters")
-    out = _sum_shifted(g[:k], h, w, fh, fw) + np.float32(biases[0])
+    out = ssum(0) + np.float32(biases[0])
     for c in range(1, n):
-        np.maximum(out, _sum_shifted(g[c * k:(c + 1) * k], h, w, fh, fw)
-                   + np.float32(biases[c]), out=out)
+        np.maximum(out, ssum(c) + np.float32(biases[c]), out=out)
     return out
 
 
@@ -169,25 +179,52 @@ def score_planes_max(planes: np.ndarray, weights: list[np.ndarray], bias: float 
     channel-first features (31, h, w) (``hog.felzenszwalb_planes``).
 
     Same numbers, less work: the tap planes of the zero border are exactly 0, so the BLAS
-    product is run only on the real cells, one feature row at a time straight into the
-    zeroed padded tap-plane buffer (each output element is the same K = 31 dot product, so
-    the values are bit-identical to the product over the padded map), and no padded or
-    transposed feature copy is made. ``biases``: per-filter biases, see ``score_map_max``.
+    product is run only on the real rows (each output element is the same K = 31 dot
+    product, so the values are bit-identical to the product over the padded map). The
+    buffer's rows share their zero columns: in the flat layout the right padding of row r
+    and the left padding of row r + 1 are adjacent, so ONE gap of G = max(px, 2·px − fw + 1)
+    zero columns (row period w0 + G, plus a px tail) gives every window the same taps in the
+    same order as the 2·px-padded map — the same float32 chain of sums, bit-identical
+    (tested) — on a buffer up to ≈ 1.4× smaller, filled by one BLAS call per level and
+    filter instead of one per feature row. ``biases``: per-filter biases, see
+    ``score_map_max``.
     """
     d, h0, w0 = planes.shape
     py, px = pad
-    h, w = h0 + 2 * py, w0 + 2 * px
+    h = h0 + 2 * py
     fh, fw, _ = weights[0].shape
-    oh, ow = h - fh + 1, w - fw + 1
+    oh, ow = h - fh + 1, w0 + 2 * px - fw + 1
     if oh <= 0 or ow <= 0:
         return np.zeros((max(oh, 0), max(ow, 0)), np.float32)
+    gap = max(px, 2 * px - fw + 1)
+    wp = w0 + gap  # row period of the shared-gap layout
+    plane = h * wp + px
     k = fh * fw
-    taps = np.concatenate([np.asarray(wk, np.float32).reshape(k, d) for wk in weights])
-    g = np.zeros((taps.shape[0], h, w), np.float32)
-    for r in range(h0):
-        np.matmul(taps, planes[:, r, :], out=g[:, py + r, px:px + w0])
-    g = g.reshape(taps.shape[0], h * w)
-    return _max_shifted(g, len(weights), h, w, fh, fw, bias, biases)
+    if biases is not None and len(biases) != len(weights):
+        raise ValueError(f"{len(biases)} biases for {len(weights)} filters")
+    # The real rows with their gaps are ONE product on gap-padded features, straight into
+    # the tap-plane buffer (whose rows are strided views of it); the gap columns come out as
+    # sums of w·0 = ±0, which leave every window sum unchanged (x + (±0) = x), so only the
+    # zero rows above/below and the tail need zeroing.
+    fp = np.empty((d, h0, wp), np.float32)
+    fp[:, :, w0:] = 0.0
+    fp[:, :, :w0] = planes
+    s0 = py * wp + px  # first real cell
+    g = np.empty((k, plane), np.float32)
+    g[:, :s0] = 0.0
+    g[:, s0 + h0 * wp:] = 0.0
+    # One filter at a time through the same buffer (a mixture's K products are the same dot
+    # products as one stacked product; a K-times smaller buffer stays in cache for the sum).
+    out: np.ndarray | None = None
+    for c, wk in enumerate(weights):
+        np.matmul(np.asarray(wk, np.float32).reshape(k, d), fp.reshape(d, h0 * wp),
+                  out=g[:, s0:s0 + h0 * wp])
+        sc = _sum_shifted(g, h, wp, fh, fw, plane, ow)
+        if biases is not None:
+            sc = sc + np.float32(biases[c])
+        out = sc if out is None else np.maximum(out, sc, out=out)
+    assert out is not None
+    return out + np.float32(bias) if biases is None else out
 
 
 def window_features(features: np.ndarray, y: int, x: int, fh: int, fw: int) -> np.ndarray:

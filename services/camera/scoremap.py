@@ -40,11 +40,14 @@ class MapGaussian:
 
 def normalise_map(m: np.ndarray) -> np.ndarray:
     """Eq. 3.1: M_L0 = M_L − min(M_L); M_LN = M_L0 / Σ M_L0 (uniform if the map is flat)."""
-    m0 = m.astype(np.float64) - float(np.min(m))  # eq. 3.1
+    # In place on the one float64 copy (no further full-size temporaries; same values).
+    m0 = m.astype(np.float64)
+    m0 -= float(np.min(m))  # eq. 3.1
     s = float(m0.sum())
     if not np.isfinite(s) or s <= 0.0:
         return np.full(m.shape, 1.0 / m.size)
-    return m0 / s  # eq. 3.1
+    m0 /= s  # eq. 3.1
+    return m0
 
 
 def fuse_maps(maps: list[np.ndarray]) -> np.ndarray | None:
@@ -54,11 +57,13 @@ def fuse_maps(maps: list[np.ndarray]) -> np.ndarray | None:
         return None
     mr = np.full(maps[0].shape, 1.0 / maps[0].size)  # confusion map
     for m in maps:
-        prod = mr * normalise_map(m)  # eq. 3.2
+        prod = normalise_map(m)  # a fresh array: the product is formed in place
+        prod *= mr  # eq. 3.2 (M_LN·M_R = M_R·M_LN exactly)
         s = float(prod.sum())
         if not np.isfinite(s) or s <= 0.0:
             return None
-        mr = prod / s  # eq. 3.2
+        prod /= s  # eq. 3.2
+        mr = prod
     return mr
 
 
@@ -106,8 +111,8 @@ def level_submap(
     my = ((vs + 0.5) * scale / cell - 1.0 - ocy + pad[0]).astype(np.float32)
     mapx = np.broadcast_to(mx[None, :], (vs.size, us.size)).copy()
     mapy = np.broadcast_to(my[:, None], (vs.size, us.size)).copy()
-    return cv2.remap(score.astype(np.float32), mapx, mapy, cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
+    return cv2.remap(np.ascontiguousarray(score, dtype=np.float32), mapx, mapy,
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def nms(dets: list[Detection], overlap: float = 0.5) -> list[Detection]:
