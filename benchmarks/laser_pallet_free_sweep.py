@@ -9,7 +9,7 @@ needs far more requests than that to mean anything, hence this sweep. Each seed 
 same scenes and scan noise as ``forksight qualify laser --seed S --negatives N``.
 
 Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/laser_pallet_free_sweep.py
-      [--seeds 1 36] [--scenes 60] [--json FILE]
+      [--seeds 1 36] [--scenes 60] [--jobs 2] [--json FILE]
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ import argparse
 import json
 import sys
 import time
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -70,26 +72,31 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs=2, default=[1, 36], metavar=("FIRST", "LAST"))
     ap.add_argument("--scenes", type=int, default=60)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--jobs", type=int, default=1, help="seeds swept in parallel processes")
     a = ap.parse_args()
     cfg = LaserConfig()
     t0 = time.time()
     total, per_seed, false_ids = 0, {}, []
     seeds = list(range(a.seeds[0], a.seeds[1] + 1))
-    for i, s in enumerate(seeds):
-        req, found = sweep_seed(s, a.scenes, cfg)
-        total += req
-        per_seed[str(s)] = len(found)
-        false_ids += found
-        print(f"[{i + 1}/{len(seeds)}] seed {s}: {len(found)} of {req} requests identified "
-              f"(total {len(false_ids)} of {total}, {time.time() - t0:.0f} s)",
-              file=sys.stderr, flush=True)
-        for f in found:
-            print(f"    {f['kind']} scene {f['scene']}, {f['scans']} scan(s), range "
-                  f"{f['range']} m, nearest {f['near'][0]['kind']} ({f['near'][0]['owner']})",
+    with ProcessPoolExecutor(max(1, a.jobs)) as ex:
+        results = ex.map(sweep_seed, seeds, [a.scenes] * len(seeds), [cfg] * len(seeds))
+        for i, (s, (req, found)) in enumerate(zip(seeds, results, strict=True)):
+            total += req
+            per_seed[str(s)] = len(found)
+            false_ids += found
+            print(f"[{i + 1}/{len(seeds)}] seed {s}: {len(found)} of {req} requests identified "
+                  f"(total {len(false_ids)} of {total}, {time.time() - t0:.0f} s)",
                   file=sys.stderr, flush=True)
+            for f in found:
+                print(f"    {f['kind']} scene {f['scene']}, {f['scans']} scan(s), range "
+                      f"{f['range']} m, nearest {f['near'][0]['kind']} ({f['near'][0]['owner']})",
+                      file=sys.stderr, flush=True)
     out = {"seeds": a.seeds, "scenes_per_seed": a.scenes, "requests": total,
            "false_identifications": len(false_ids), "per_seed": per_seed,
-           "identifications": false_ids, "elapsed_s": round(time.time() - t0, 1)}
+           "by_kind": dict(Counter(f["kind"] for f in false_ids)),
+           "by_scans": dict(Counter(str(f["scans"]) for f in false_ids)),
+           "identifications": false_ids, "elapsed_s": round(time.time() - t0, 1),
+           "laser_config": {k: getattr(cfg, k) for k in ("wear_cov_scale", "theta_floor_deg")}}
     print(json.dumps({k: v for k, v in out.items() if k != "identifications"}, indent=1))
     if a.json:
         with open(a.json, "w") as fh:

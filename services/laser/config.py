@@ -70,9 +70,14 @@ class LaserConfig:
     lm_tol: float = 1e-4
     corner_margin: float = 0.01  # points this close to a model corner are not matched
     min_match_grazing_deg: float = 0.0  # side faces are seen grazing and carry y: keep them
-    # block-tolerance part of the covariance ×: fitted on seeds 101, 102 (never the
-    # campaign's 2026) by benchmarks/laser_cov_fit.py; why in laser_method.md
-    wear_cov_scale: float = 1.19
+    # block-tolerance part of the covariance × (1 = Censi's closed form as derived; it was a
+    # fitted 1.19 until session 7, which paid for θ with x and y)
+    wear_cov_scale: float = 1.0
+    # σ of a θ error the first-order (Censi) propagation of the block wear misses: noise-free
+    # worn pallets show ≈ 0.21° more θ error than it predicts (laser_method.md, session 6).
+    # Fitted (mean NEES = 3, wear_cov_scale = 1) on 55,000 identifications of seeds 111–114,
+    # never a campaign's (2026–2029), by benchmarks/laser_cov_fit.py; × tolerance_scale
+    theta_floor_deg: float = 0.20
     tolerance_scale: float = 1.0  # 1 = model end points vary over the profile's full tolerance
     # --- quality and rejection ("no answer is better than a wrong answer")
     min_coupled_points: int = 12

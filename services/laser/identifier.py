@@ -358,6 +358,8 @@ def evaluate_candidate(prep: PreparedScan, cand: Candidate, profile: PalletProfi
                                 prep.sigma_phi[roi][m.coupled], model, m.footprint_var,
                                 parts=True, sil=m.silhouettes, pose=m.pose)
     cov = c_s + cfg.wear_cov_scale * c_w
+    # the wear's θ that eq. 3.14 misses: a wear effect, so it scales with the wear modelled
+    cov[2, 2] += (np.deg2rad(cfg.theta_floor_deg) * cfg.tolerance_scale) ** 2
     chi2 = float(np.mean(m.residual**2 / m.variance))
     q["residual_rms"] = float(np.sqrt(np.mean(m.residual**2)))
     q["residual_chi2"] = chi2

@@ -57,8 +57,8 @@ def test_censi_matches_monte_carlo_with_model_tolerance() -> None:
 
 def test_nees_on_simulated_worn_pallets() -> None:
     """NEES of the reported covariance (Censi, eq. 3.14, with the beam-footprint term and
-    the block-tolerance part scaled by ``wear_cov_scale``, fitted on seeds 101/102 by
-    benchmarks/laser_cov_fit.py — not on this set) against the simulator's ground truth:
+    the θ floor ``theta_floor_deg`` for the wear the first-order form misses, fitted on
+    seeds 111–114 by benchmarks/laser_cov_fit.py — not on this set) against the ground truth:
     the mean over a seeded random set of poses must lie inside the χ² 95 % band. The
     simulator's beam divergence, mixed pixels at edges, bearing noise and block wear are
     all on; without the footprint term the same set is optimistic (laser_method.md)."""
@@ -122,3 +122,20 @@ def test_wear_scale_multiplies_only_the_block_tolerance_part() -> None:
     assert np.allclose(censi_covariance(*args, wear_scale=1.3), c_s + 1.3 * c_w)
     # the block tolerance dominates θ for a worn pallet: most of σθ² is the wear part
     assert c_w[2, 2] > c_s[2, 2]
+
+
+def test_reported_covariance_is_censi_plus_the_theta_floor() -> None:
+    """What leaves the identifier is C_s + k C_w plus (σ_θ0 · tolerance_scale)² on θ alone —
+    a rotation about the face centre, the pose's origin — and nothing else."""
+    sc = pallet_in_front(np.random.default_rng(3), 2.0, -0.2, 12.0, worn=1.0)
+    scans, _ = laser_pose_scans(sc, Pose2(), 3, np.random.default_rng(4))
+    prep = prepare(scans, LaserConfig())
+    for cfg in (LaserConfig(), LaserConfig().with_(theta_floor_deg=0.5, wear_cov_scale=1.3),
+                LaserConfig().with_(tolerance_scale=0.5)):
+        d = [x for x in identify_prepared(prep, PROFILE, cfg) if x.accepted]
+        assert d, cfg
+        c_s, c_w = d[0].cov_parts
+        extra = d[0].covariance - (c_s + cfg.wear_cov_scale * c_w)
+        want = np.zeros((3, 3))  # a wear effect: it scales with the modelled wear
+        want[2, 2] = (np.deg2rad(cfg.theta_floor_deg) * cfg.tolerance_scale) ** 2
+        assert np.allclose(extra, want, rtol=1e-9, atol=1e-15), extra
