@@ -1,0 +1,150 @@
+"""θ error budget of the laser covariance by range (docs/qualification/laser_method.md,
+session 8): the RMS θ error of worn pallets straight ahead against the RMS of each reported
+part (Censi's sensor part, its first-order wear part, the θ term), and — with a noise-free
+scanner — whether the wear error is first-order at all.
+
+With ``--linear`` (implies the noise-free scanner) each identification's linear wear error
+Δx = −H⁻¹ Gᵀ (∂r/∂q · δq) is computed from the block parameters the simulator drew, with the
+matcher's own final association, and regressed on the actual error: slope 1 and corr ≈ 1
+mean eq. 3.14's wear part is exact. The identifier does not return its association, so the
+script captures the arguments of its ``censi_covariance`` call (a diagnostic hook only).
+
+Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/laser_theta_budget.py
+      [--distances 1.5 2.1 2.7 4.0] [--scans 1] [--n 300] [--worn 1.0] [--noise-free]
+      [--linear] [--set FIELD=VALUE ...] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+import services.laser.identifier as ident
+from forksight.geometry import Pose2, wrap_angle
+from forksight.profiles import pallet_profile
+from services.laser.config import LaserConfig
+from services.laser.model import pallet_model
+from services.laser.preprocess import prepare
+from services.laser.qualify import CampaignConfig, Simulator, pallet_scene
+from services.laser.silhouette import corner_bearing
+
+PROFILE = pallet_profile("epal")
+MDEG = 180e3 / math.pi
+_CAPTURED: dict[str, tuple] = {}
+
+
+def _capture(fn):
+    def wrapped(hits, variance, *args, **kw):
+        _CAPTURED["last"] = (hits, variance, args[2] if len(args) > 2 else kw["model"],
+                             kw.get("sil"), kw.get("pose"))
+        return fn(hits, variance, *args, **kw)
+    return wrapped
+
+
+def true_block_delta(scene, model) -> np.ndarray:
+    """(B·4,) simulator block parameters minus the model's nominal ones (pallet at the
+    world origin, as ``pallet_scene`` places it)."""
+    k = [i for i, (kd, ow) in enumerate(zip(scene.kinds, scene.owners, strict=True))
+         if kd == "block" and ow == "pallet"]
+    q = np.array([[scene.centers[i][0], scene.centers[i][1], scene.sizes[i][0],
+                   scene.sizes[i][1]] for i in k])
+    return (q - model.blocks).ravel()
+
+
+def linear_wear_error(captured: tuple, dq: np.ndarray) -> np.ndarray:
+    """−H⁻¹ Gᵀ (∂r/∂q · δq) over the ranges and silhouettes the identifier matched."""
+    hits, var, model, sil, pose = captured
+    jx, w, d_q, blk = -hits.d_pose, 1.0 / var, hits.d_q, model.block[hits.edge]
+    if sil is not None and len(sil):
+        _, dp, dqs = corner_bearing(pose, model, sil.block, sil.sign)
+        jx, w = np.vstack([jx, -dp]), np.concatenate([w, 1.0 / sil.var])
+        d_q, blk = np.vstack([d_q, dqs]), np.concatenate([blk, sil.block])
+    g = w[:, None] * jx
+    rq = (d_q * dq.reshape(-1, 4)[blk]).sum(axis=1)
+    return -np.linalg.solve(jx.T @ g, g.T @ rq)
+
+
+def cell(sim: Simulator, cfg: LaserConfig, d: float, k: int, n: int, worn: float,
+         linear: bool, rng: np.random.Generator) -> dict:
+    model = pallet_model(PROFILE, cfg.tolerance_scale)
+    err, parts, pred, requests = [], [], [], 0
+    while len(err) < n and requests < 3 * n:
+        requests += 1
+        scene = pallet_scene(rng, worn)
+        scans, truth = sim.scans(scene, Pose2(-d, 0.0, 0.0), k, rng)
+        prep = prepare(scans, cfg)
+        acc = []  # as identify_prepared: every candidate, the best accepted one reported
+        for c in ident.candidates(prep, PROFILE, cfg, np.random.default_rng(cfg.seed)):
+            det = ident.evaluate_candidate(prep, c, PROFILE, model, cfg)
+            if det.accepted:
+                acc.append((det.quality["residual_chi2"], len(acc), det, _CAPTURED.get("last")))
+        if not acc:
+            continue
+        _, _, det, cap = min(acc)
+        e = det.pose - truth[0]
+        e[2] = wrap_angle(e[2])
+        cs, cw = det.cov_parts
+        err.append(e)
+        parts.append([cs[2, 2], cw[2, 2], det.covariance[2, 2]])
+        if linear:
+            pred.append(linear_wear_error(cap, true_block_delta(scene, model)))
+    e, p = np.array(err), np.array(parts)
+    out = {"distance": d, "scans": k, "requests": requests, "identified": len(e),
+           "theta_rms_error_mdeg": round(float(np.sqrt(np.mean(e[:, 2] ** 2)) * MDEG), 1),
+           "theta_rms_sensor_mdeg": round(float(np.sqrt(p[:, 0].mean()) * MDEG), 1),
+           "theta_rms_wear_mdeg": round(float(np.sqrt(p[:, 1].mean()) * MDEG), 1),
+           "theta_rms_total_mdeg": round(float(np.sqrt(p[:, 2].mean()) * MDEG), 1),
+           "theta_z2": round(float(np.mean(e[:, 2] ** 2 / p[:, 2])), 3)}
+    if linear:
+        q = np.array(pred)
+        for j, name in enumerate(("x", "y", "theta")):
+            out[f"{name}_slope"] = round(float(np.polyfit(q[:, j], e[:, j], 1)[0]), 3)
+            out[f"{name}_corr"] = round(float(np.corrcoef(q[:, j], e[:, j])[0, 1]), 3)
+        out["theta_rms_linear_mdeg"] = round(float(np.sqrt(np.mean(q[:, 2] ** 2)) * MDEG), 1)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--distances", type=float, nargs="+", default=[1.5, 2.1, 2.7, 4.0])
+    ap.add_argument("--scans", type=int, nargs="+", default=[1])
+    ap.add_argument("--n", type=int, default=300)
+    ap.add_argument("--worn", type=float, default=1.0)
+    ap.add_argument("--noise-free", action="store_true")
+    ap.add_argument("--linear", action="store_true")
+    ap.add_argument("--seed", type=int, default=9)
+    ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    cfg = LaserConfig()
+    for item in a.set:
+        key, val = item.split("=", 1)
+        cur = getattr(cfg, key)
+        cfg = cfg.with_(**{key: val.lower() in ("1", "true") if isinstance(cur, bool)
+                           else type(cur)(float(val))})
+    sim = Simulator(CampaignConfig())
+    if a.noise_free or a.linear:
+        sim.model = sim.model.with_(range_sigma=1e-6, bearing_sigma_deg=1e-6, mixed_pixel=0.0)
+    if a.linear:
+        ident.censi_covariance = _capture(ident.censi_covariance)
+    rng = np.random.default_rng(a.seed)
+    cells = []
+    for d in a.distances:
+        for k in a.scans:
+            c = cell(sim, cfg, d, k, a.n, a.worn, a.linear, rng)
+            cells.append(c)
+            print(json.dumps(c), file=sys.stderr, flush=True)
+    out = {"worn": a.worn, "noise_free": bool(a.noise_free or a.linear), "set": a.set,
+           "seed": a.seed, "cells": cells}
+    print(json.dumps(out, indent=1))
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(out, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
