@@ -22,6 +22,7 @@ import math
 import sys
 
 import numpy as np
+from laser_axis_consistency import overrides  # benchmarks/ is the script's directory
 
 import services.laser.identifier as ident
 from forksight.geometry import Pose2, wrap_angle
@@ -120,12 +121,7 @@ def main() -> None:
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
-    cfg = LaserConfig()
-    for item in a.set:
-        key, val = item.split("=", 1)
-        cur = getattr(cfg, key)
-        cfg = cfg.with_(**{key: val.lower() in ("1", "true") if isinstance(cur, bool)
-                           else type(cur)(float(val))})
+    cfg = LaserConfig().with_(**overrides(a.set, LaserConfig()))
     sim = Simulator(CampaignConfig())
     if a.noise_free or a.linear:
         sim.model = sim.model.with_(range_sigma=1e-6, bearing_sigma_deg=1e-6, mixed_pixel=0.0)
