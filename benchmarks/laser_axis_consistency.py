@@ -43,6 +43,14 @@ def overrides(items: list[str], base: object) -> dict:
     return out
 
 
+def emit(out: dict, path: str | None) -> None:
+    """The result as indented JSON on stdout and, if ``path``, in that file."""
+    print(json.dumps(out, indent=1))
+    if path:
+        with open(path, "w") as fh:
+            json.dump(out, fh, indent=1)
+
+
 def cell(sim: Simulator, cfg: LaserConfig, d: float, yaw: float, n_scans: int, n: int,
          rng: np.random.Generator) -> dict:
     """Up to ``n`` identifications (3n requests at most) of a fresh worn pallet at one pose."""
@@ -93,10 +101,7 @@ def main() -> None:
     out = {"seed": a.seed, "n": a.n, "set": a.set, "sim": a.sim, "cells": cells,
            "z2_mean_over_cells": z2.mean(axis=0).round(3).tolist(),
            "nees_mean_over_cells": round(float(np.mean([c["nees"] for c in cells])), 3)}
-    print(json.dumps(out, indent=1))
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(out, fh, indent=1)
+    emit(out, a.json)
 
 
 if __name__ == "__main__":

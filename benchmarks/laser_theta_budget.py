@@ -22,7 +22,7 @@ import math
 import sys
 
 import numpy as np
-from laser_axis_consistency import overrides  # benchmarks/ is the script's directory
+from laser_axis_consistency import emit, overrides  # benchmarks/ is the script's directory
 
 import services.laser.identifier as ident
 from forksight.geometry import Pose2, wrap_angle
@@ -136,10 +136,7 @@ def main() -> None:
             print(json.dumps(c), file=sys.stderr, flush=True)
     out = {"worn": a.worn, "noise_free": bool(a.noise_free or a.linear), "set": a.set,
            "seed": a.seed, "cells": cells}
-    print(json.dumps(out, indent=1))
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(out, fh, indent=1)
+    emit(out, a.json)
 
 
 if __name__ == "__main__":
