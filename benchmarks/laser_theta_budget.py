@@ -11,7 +11,7 @@ script captures the arguments of its ``censi_covariance`` call (a diagnostic hoo
 
 Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/laser_theta_budget.py
       [--distances 1.5 2.1 2.7 4.0] [--scans 1] [--n 300] [--worn 1.0] [--noise-free]
-      [--linear] [--set FIELD=VALUE ...] [--json FILE]
+      [--linear] [--set FIELD=VALUE ...] [--json FILE] [--plot FILE.png]
 """
 
 from __future__ import annotations
@@ -109,6 +109,36 @@ def cell(sim: Simulator, cfg: LaserConfig, d: float, k: int, n: int, worn: float
     return out
 
 
+def plot(out: dict, path: str) -> None:
+    """RMS θ error against the reported parts by range (one panel per scan count)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ks = sorted({c["scans"] for c in out["cells"]})
+    fig, axes = plt.subplots(1, len(ks), figsize=(5.5 * len(ks), 4), squeeze=False)
+    for ax, k in zip(axes[0], ks, strict=True):
+        cs = [c for c in out["cells"] if c["scans"] == k]
+        d = [c["distance"] for c in cs]
+        for key, label, style in (("theta_rms_error_mdeg", "actual θ error (RMS)", "ko-"),
+                                  ("theta_rms_total_mdeg", "reported σθ (RMS)", "b^-"),
+                                  ("theta_rms_wear_mdeg", "its first-order wear part", "g--"),
+                                  ("theta_rms_sensor_mdeg", "its sensor part", "c:")):
+            ax.plot(d, [c[key] for c in cs], style, label=label)
+        if "theta_rms_linear_mdeg" in cs[0]:
+            ax.plot(d, [c["theta_rms_linear_mdeg"] for c in cs], "rs-",
+                    label="linear wear error (true δq)")
+        ax.set_xlabel("range (m)")
+        ax.set_ylabel("mdeg")
+        ax.set_title(f"{k} scan(s), worn {out['worn']}, noise-free {out['noise_free']}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--distances", type=float, nargs="+", default=[1.5, 2.1, 2.7, 4.0])
@@ -120,6 +150,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=9)
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--plot", default=None, metavar="FILE.png")
     a = ap.parse_args()
     cfg = LaserConfig().with_(**overrides(a.set, LaserConfig()))
     sim = Simulator(CampaignConfig())
@@ -137,6 +168,8 @@ def main() -> None:
     out = {"worn": a.worn, "noise_free": bool(a.noise_free or a.linear), "set": a.set,
            "seed": a.seed, "cells": cells}
     emit(out, a.json)
+    if a.plot:
+        plot(out, a.plot)
 
 
 if __name__ == "__main__":
