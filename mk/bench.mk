@@ -14,7 +14,8 @@ bench-laser: $(STAMP)
 	@mkdir -p $(BENCH)
 	$(ONE_CORE) $(PY) benchmarks/laser_identify.py --n 300 --repeat 3 --json $(BENCH)/laser_identify.json
 	$(ONE_CORE) $(PY) benchmarks/laser_axis_consistency.py --n 200 --json $(BENCH)/laser_axis_consistency.json > /dev/null
-	$(ONE_CORE) $(PY) benchmarks/laser_theta_budget.py --json $(BENCH)/laser_theta_budget.json > /dev/null
+	$(ONE_CORE) $(PY) benchmarks/laser_theta_budget.py --json $(BENCH)/laser_theta_budget.json \
+	  --plot $(BENCH)/laser_theta_budget.png > /dev/null
 	$(ONE_CORE) $(PY) benchmarks/laser_pallet_free_sweep.py --seeds 1 36 --jobs 2 --json $(BENCH)/laser_pallet_free_sweep.json
 
 # ~2 min: full frame, ROI and OpenCV's people HOG on the same frames, one core
