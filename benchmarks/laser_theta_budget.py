@@ -28,10 +28,10 @@ import services.laser.identifier as ident
 from forksight.geometry import Pose2, wrap_angle
 from forksight.profiles import pallet_profile
 from services.laser.config import LaserConfig
+from services.laser.covariance import stacked_residuals
 from services.laser.model import pallet_model
 from services.laser.preprocess import prepare
 from services.laser.qualify import CampaignConfig, Simulator, pallet_scene
-from services.laser.silhouette import corner_bearing
 
 PROFILE = pallet_profile("epal")
 MDEG = 180e3 / math.pi
@@ -58,12 +58,7 @@ def true_block_delta(scene, model) -> np.ndarray:
 
 def linear_wear_error(captured: tuple, dq: np.ndarray) -> np.ndarray:
     """−H⁻¹ Gᵀ (∂r/∂q · δq) over the ranges and silhouettes the identifier matched."""
-    hits, var, model, sil, pose = captured
-    jx, w, d_q, blk = -hits.d_pose, 1.0 / var, hits.d_q, model.block[hits.edge]
-    if sil is not None and len(sil):
-        _, dp, dqs = corner_bearing(pose, model, sil.block, sil.sign)
-        jx, w = np.vstack([jx, -dp]), np.concatenate([w, 1.0 / sil.var])
-        d_q, blk = np.vstack([d_q, dqs]), np.concatenate([blk, sil.block])
+    jx, w, d_q, blk = stacked_residuals(*captured)
     g = w[:, None] * jx
     rq = (d_q * dq.reshape(-1, 4)[blk]).sum(axis=1)
     return -np.linalg.solve(jx.T @ g, g.T @ rq)

@@ -26,6 +26,25 @@ def _cond_ok(H: np.ndarray) -> bool:
     return bool(r <= 1e12)
 
 
+def stacked_residuals(hits: RayHits, variance: np.ndarray, model: PalletModel,
+                      sil: Silhouettes | None = None, pose: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The matched residuals as eq. 3.13 weighs them: ∂r/∂x (n, 3), weights 1/σ² (n,), the
+    model prediction's ∂/∂q of each residual's own block (n, 4) and that block (n,) — the
+    coupled ranges, then the silhouette bearings if given with the final ``pose``."""
+    Jx = -hits.d_pose  # ∂r/∂x
+    w = 1.0 / variance  # W: the weights actually used in the minimisation
+    d_q = hits.d_q
+    blk = model.block[hits.edge]
+    if sil is not None and len(sil) and pose is not None:
+        _, dp, dq = corner_bearing(pose, model, sil.block, sil.sign)
+        Jx = np.vstack([Jx, -dp])
+        w = np.concatenate([w, 1.0 / sil.var])
+        d_q = np.vstack([d_q, dq])
+        blk = np.concatenate([blk, sil.block])
+    return Jx, w, d_q, blk
+
+
 def censi_covariance(hits: RayHits, variance: np.ndarray, sigma_rho: np.ndarray,
                      sigma_phi: np.ndarray, model: PalletModel,
                      footprint_var: np.ndarray | None = None, wear_scale: float = 1.0,
@@ -39,19 +58,11 @@ def censi_covariance(hits: RayHits, variance: np.ndarray, sigma_rho: np.ndarray,
     ``sil`` (with the final ``pose``) adds the silhouette-bearing residuals r = φ_obs − φ_c:
     z then also holds the observed bearings, and their corners' block parameters are the
     same tolerance parameters as the ranges'."""
-    Jx = -hits.d_pose  # ∂r/∂x
-    w = 1.0 / variance  # W: the weights actually used in the minimisation
-    d_q = hits.d_q
-    blk = model.block[hits.edge]
+    Jx, w, d_q, blk = stacked_residuals(hits, variance, model, sil, pose)
     s_laser = sigma_rho**2 + (hits.d_phi * sigma_phi) ** 2  # ∂r/∂ρ = 1, ∂r/∂φ = −∂ρ_m/∂φ
     if footprint_var is not None:  # beam footprint: independent per beam, like the noise
         s_laser = s_laser + footprint_var
-    if sil is not None and len(sil) and pose is not None:
-        _, dp, dq = corner_bearing(pose, model, sil.block, sil.sign)
-        Jx = np.vstack([Jx, -dp])
-        w = np.concatenate([w, 1.0 / sil.var])
-        d_q = np.vstack([d_q, dq])
-        blk = np.concatenate([blk, sil.block])
+    if len(w) > len(s_laser):  # the silhouettes' own quantisation variance
         s_laser = np.concatenate([s_laser, sil.var])
     H = Jx.T @ (w[:, None] * Jx)  # ½ ∂²J/∂x²
     G = w[:, None] * Jx  # W Jx
