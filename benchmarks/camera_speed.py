@@ -46,10 +46,12 @@ def cpu_times(idf: CameraIdentifier, frames: list, roi: tuple[int, int]) -> dict
     return {f"cpu_ms_{k}_median": statistics.median(v) for k, v in ts.items()}
 
 
-def bench_frames(seed: int, n: int) -> list:
-    """The benchmark's frames: pallet scenes drawn like the evaluation's, seeds seed … seed+n−1."""
+def bench_frames(seed: int, n: int, shares: tuple[float, float] = (0.15, 0.15)) -> list:
+    """The benchmark's frames: pallet scenes drawn like the evaluation's, seeds seed … seed+n−1
+    (``shares`` of low light / backlight: (0, 1) = the same scenes all backlit, which the
+    backlight filter scores)."""
     cfg = EvalConfig()
-    return [_render(seed + i, False, cfg.distance, cfg.yaw_deg)[0] for i in range(n)]
+    return [_render(seed + i, False, cfg.distance, cfg.yaw_deg, shares)[0] for i in range(n)]
 
 
 def deployed_detector() -> DetectorConfig:
@@ -66,10 +68,12 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     ap.add_argument("--model", default=None, help="model file (default: the committed one)")
     ap.add_argument("--over", default="{}", help="JSON dict of DetectorConfig overrides")
+    ap.add_argument("--backlit", action="store_true",
+                    help="the same scenes, all backlit (times the backlight filter's path)")
     a = ap.parse_args()
     cv2.setNumThreads(1)
     roi = EvalConfig().roi
-    frames = bench_frames(a.seed, a.frames)
+    frames = bench_frames(a.seed, a.frames, (0.0, 1.0) if a.backlit else (0.15, 0.15))
     det = DetectorConfig(**{**deployed_detector().to_dict(), **json.loads(a.over)})
     idf = CameraIdentifier.load(a.model, det)
     res = time_pipelines(idf, frames, roi)
@@ -78,6 +82,7 @@ def main() -> None:
                                            / res["cpu_ms_opencv_hog_full_median"])
     res["ratio_full_vs_opencv_hog"] = res["ms_full_median"] / res["ms_opencv_hog_full_median"]
     res["load_average_1min"] = os.getloadavg()[0]
+    res["frames"] = {"n": a.frames, "seed": a.seed, "backlit": a.backlit}
     print("| pipeline | median ms | p90 ms |\n|---|---|---|")
     print(f"| ours, 1024×768 | {res['ms_full_median']:.1f} | {res['ms_full_p90']:.1f} |")
     print(f"| ours, 1024×250 ROI | {res['ms_roi_median']:.1f} | {res['ms_roi_p90']:.1f} |")

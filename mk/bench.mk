@@ -22,6 +22,7 @@ bench-laser: $(STAMP)
 bench-camera: $(STAMP)
 	@mkdir -p $(BENCH)
 	$(ONE_CORE) $(PY) benchmarks/camera_speed.py --frames 30 --json $(BENCH)/camera_speed.json
+	$(ONE_CORE) $(PY) benchmarks/camera_speed.py --frames 30 --backlit --json $(BENCH)/camera_speed_backlit.json
 
 qualify: qualify-laser qualify-fusion qualify-camera
 
@@ -44,6 +45,6 @@ qualify-fusion: $(STAMP)
 # held-out camera evaluation on the committed model (~15 min)
 qualify-camera: $(STAMP)
 	@mkdir -p $(QUAL)
-	$(ONE_CORE) $(VENV)/bin/forksight eval camera --seed 970000 --positives 200 --negatives 1000 \
+	$(ONE_CORE) $(VENV)/bin/forksight eval camera --seed 1000000 --positives 200 --negatives 1000 \
 	  --json $(QUAL)/camera.json --markdown $(QUAL)/camera_table.md \
 	  --draw-dir $(QUAL)/camera_examples

@@ -27,7 +27,9 @@ DEFAULTS: dict[str, Any] = {
     "router": {"listen": ["tcp/127.0.0.1:7447"], "config_file": None},
     "calibration": None,  # path; None → calibration.file.default_calibration(agv)
     "laser": {"profile": "epal", "scans": 1, "window_s": 1.0, "config": {}},
-    "camera": {"model": None},
+    # yaml: camera YAML with the pallet_detector settings (None = the packaged
+    # services/camera/camera.yaml); model: override its model file
+    "camera": {"model": None, "yaml": None},
     "fusion": {"max_camera_age_s": 0.5, "config": {}},
     "safety": {
         "stale_s": 1.5,  # identifications older than this cannot support a PICK

@@ -11,6 +11,11 @@
 # threshold, correction, cov_scale and the appearance offset regressor come from the model
 # (fitted on control images drawn like the evaluation's, inside the thesis envelope
 # 1.5–4 m / ±15°); offset_regressor: false switches the regressor off (eq. 5.10 only).
+# backlight_model: backlit frames (≥ backlight_min_fraction of the pixels at grey ≥
+# backlight_level: the open door the exposure metered on) are scored by this second filter,
+# trained on backlit pallets and calibrated on backlit control frames; the main model is
+# calibrated on the other frames (services/camera/gate.py, camera_training.md, eighth round).
+# low_light_model (null): the same for dark frames — measured, not adopted.
 image_width: 1024
 image_height: 768
 camera_name: camera
@@ -61,6 +66,10 @@ distortion_coefficients_std:
   - 0.0
 pallet_detector:
   model: models/pallet_hog.npz
+  backlight_model: models/pallet_hog_backlight.npz
+  backlight_level: 250.0
+  backlight_min_fraction: 0.001
+  low_light_model: null
   low_light_mean: 36.0
   low_light_blur: 3.0
   per_octave: 15

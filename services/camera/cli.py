@@ -36,6 +36,10 @@ def load_camera_config(path: str | Path) -> tuple[Any, Any]:
     cfg = DetectorConfig.from_dict(det, f"{p}: pallet_detector")
     if det and "model" in det and not Path(cfg.model).is_absolute():
         cfg.model = str((p.parent / cfg.model).resolve())
+    for k in ("backlight_model", "low_light_model"):  # relative to the YAML, like model
+        v = getattr(cfg, k)
+        if v is not None and not Path(v).is_absolute():
+            setattr(cfg, k, str((p.parent / v).resolve()))
     return intr, cfg
 
 
@@ -105,6 +109,13 @@ def train_camera(
     camera: Path = typer.Option(DEFAULT_CAMERA_YAML, "--camera",
                                 help="Camera YAML whose pallet_detector settings (denoising, "
                                 "fusion, rejection) the model is trained and calibrated for."),
+    specialist: str | None = typer.Option(
+        None, "--specialist", help="backlight | low_light: train that frame class's gated "
+        "filter (positives from its images only; calibrated on its control frames)."),
+    frames: str | None = typer.Option(
+        None, "--frames", help="Calibrate on these frame classes only, comma-separated "
+        "(normal, low_light, backlight; default all, or the --specialist's class): the "
+        "frames the gate gives this filter."),
 ) -> None:
     """Train the HOG root filter on simulated images and fit its calibration."""
     import time
@@ -115,6 +126,15 @@ def train_camera(
 
     if mixture not in (1, 2, 3) or mixture_relabel < 0:
         raise InputError("--mixture: 1, 2 or 3; --mixture-relabel ≥ 0")
+    from services.camera.gate import FRAME_CLASSES
+
+    if specialist not in (None, "backlight", "low_light"):
+        raise InputError("--specialist: backlight or low_light")
+    classes = tuple(frames.split(",")) if frames else ((specialist,) if specialist else None)
+    if classes is not None and (set(classes) - set(FRAME_CLASSES)
+                                or (specialist and classes != (specialist,))):
+        raise InputError(f"--frames: comma-separated classes of {', '.join(FRAME_CLASSES)} "
+                         "(only the --specialist's own class with --specialist)")
     if mixture_hard not in ("both", "low_light", "backlight"):
         raise InputError("--mixture-hard: both, low_light or backlight")
     if mixture > 1 and (mirror_pair or latent_rounds):
@@ -132,7 +152,8 @@ def train_camera(
                         pos_levels=pos_levels, latent_per_level=latent_per_level,
                         offset_regressor=offset_regressor, p_low_light=p_low_light,
                         p_backlight=p_backlight, mixture=mixture,
-                        mixture_relabel=mixture_relabel, mixture_hard=mixture_hard)
+                        mixture_relabel=mixture_relabel, mixture_hard=mixture_hard,
+                        specialist=specialist, frames=classes)
     if not (0 <= p_low_light and 0 <= p_backlight and p_low_light + p_backlight <= 1):
         raise InputError("--p-low-light/--p-backlight: shares in [0, 1] with sum ≤ 1")
     # The detector settings of the camera YAML (low-light denoising, fusion, rejection) are
@@ -141,7 +162,8 @@ def train_camera(
     keep = ("low_light_mean", "low_light_blur", "noise_blur_k", "noise_blur_min",
             "noise_blur_max", "fusion_octaves", "level_margin", "max_shift",
             "max_ellipse", "ellipse_p", "nms_overlap", "per_octave", "min_scale", "image_scale",
-            "hog_noise_eps", "hog_noise_floor", "hog_gamma")
+            "hog_noise_eps", "hog_noise_floor", "hog_gamma", "backlight_level",
+            "backlight_min_fraction")
     base = {k: getattr(det, k) for k in keep}
     cfg.low_light_mean, cfg.low_light_blur = det.low_light_mean, det.low_light_blur
     cfg.noise_blur_k, cfg.noise_blur_min = det.noise_blur_k, det.noise_blur_min
@@ -174,15 +196,26 @@ def train_camera(
     else:
         filt, info = T.train_filter(renderer, cfg, log=con.print)
     # Calibration on control images drawn like the evaluation's (thesis envelope).
-    control = T.cached(T.envelope_renderer(),
-                       str(cache / "control_env") if cache is not None else None)
+    # (a specialist: the same control scenes, all in its condition, then gated)
+    shares, sub = {"backlight": ((0.0, 1.0), "control_env_backlight"),
+                   "low_light": ((1.0, 0.0), "control_env_low_light")}.get(
+                       specialist or "", ((0.15, 0.15), "control_env"))
+    control = T.cached(T.envelope_renderer(shares=shares),
+                       str(cache / sub) if cache is not None else None)
     c1 = time.perf_counter()
-    cal = T.calibrate(filt, control, cfg, log=con.print, base=base, offset_renderer=renderer)
+    dark = None  # the main filter serving dark frames: their threshold from dark clutter
+    if not specialist and (classes is None or "low_light" in classes):
+        dark = T.cached(T.envelope_renderer(shares=(1.0, 0.0)),
+                        str(cache / "control_env_low_light") if cache is not None else None)
+    cal = T.calibrate(filt, control, cfg, log=con.print, base=base, offset_renderer=renderer,
+                      low_light_renderer=dark)
     if calibrate_only is not None:
         training = {**training, "calibration_only_seconds": time.perf_counter() - c1,
                     "calibration_config": {"n_control_images": cfg.n_control_images,
                                            "n_control_neg_images": cfg.n_control_neg_images,
-                                           "offset_regressor": cfg.offset_regressor}}
+                                           "offset_regressor": cfg.offset_regressor,
+                                           "frames": list(classes) if classes else None,
+                                           "control_shares": list(shares)}}
     else:
         training = {**info, "seconds_total": time.perf_counter() - t0,
                     "cpu_seconds_total": time.process_time() - c0,

@@ -41,11 +41,14 @@ class EvalConfig:
 
 
 def _render(seed: int, no_pallets: bool, distance: tuple[float, float],
-            yaw: tuple[float, float]) -> tuple[np.ndarray, list[Any], dict[str, Any]]:
+            yaw: tuple[float, float], shares: tuple[float, float] = (0.15, 0.15)
+            ) -> tuple[np.ndarray, list[Any], dict[str, Any]]:
+    """One evaluation scene; ``shares`` (low light, backlight) = the evaluation's draw, or
+    e.g. (0, 1) for the same scenes all backlit (the backlight filter's calibration)."""
     from forksight.sim.camera import ImageConditions, render_image
     from forksight.sim.scenarios import random_scenario
 
-    cond = sample_conditions(np.random.default_rng([seed, 11]))
+    cond = sample_conditions(np.random.default_rng([seed, 11]), *shares)
     scn = random_scenario(seed, n_pallets=(1, 2), distance=distance, yaw_deg=yaw,
                           distractors=True, no_pallets=no_pallets,
                           n_distractors=(3, 6) if no_pallets else (2, 5))
@@ -68,6 +71,13 @@ def _match(idents: list[CameraIdentification], truth: Any) -> CameraIdentificati
         if best is None or e < best[0]:
             best = (e, d)
     return None if best is None else best[1]
+
+
+def frame_class(idf: CameraIdentifier, img: np.ndarray) -> str:
+    """The gate's class of a frame (gate.py), or "normal" without frame-class models."""
+    from services.camera.hog import to_gray
+
+    return idf.gate(to_gray(img)) if idf.gate is not None else "normal"
 
 
 def condition_key(cond: dict[str, Any]) -> str:
@@ -240,6 +250,7 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
             "false_accepted_in_pallet_images": fp_pos_images,
             "negative_images": neg["done"], "negative_images_planned": cfg.negatives,
             "false_accepted": int(neg["false_accepted"]),
+            "false_accepts": neg.get("false_accepts", []),
             "negative_images_with_rejected_detections": neg["rejected_images"],
             "negative_max_score_median": (float(np.median(neg["scores"]))
                                           if neg["scores"] else None),
@@ -260,13 +271,21 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
         out["load_average_1min"] = float(os.getloadavg()[0])
         out["seconds_total"] = time.perf_counter() - t0
         out["model_meta"] = {k: v for k, v in idf.filt.meta.items() if k != "training"}
+        out["frame_class_models"] = {  # gate.py: frame classes scored by their own model
+            cls: {"model": Path(sp.config.model).name,
+                  **{k: v for k, v in sp.filt.meta.items() if k != "training"}}
+            for cls, sp in idf.specialists.items()}
         return out
 
     for i in range(cfg.negatives):
         seed = cfg.seed + NEG_OFFSET + i
-        img, _, _ = _render(seed, True, cfg.distance, cfg.yaw_deg)
+        img, _, cond = _render(seed, True, cfg.distance, cfg.yaw_deg)
         idents = idf.identify(img, image_id=f"eval-neg-{seed}")
         neg["false_accepted"] += sum(d.accepted for d in idents)
+        if any(d.accepted for d in idents):  # which frames, for the analysis
+            neg.setdefault("false_accepts", []).append({
+                "seed": seed, "conditions": cond, "frame_class": frame_class(idf, img),
+                "scores": [round(d.score, 3) for d in idents if d.accepted]})
         neg["done"] += 1
         if idents:
             neg["scores"].append(max(d.score for d in idents))

@@ -16,6 +16,7 @@ import numpy as np
 from forksight.errors import InputError
 from forksight.messages import CameraIdentification
 from services.camera.correction import PeakCorrection
+from services.camera.gate import BacklightGate, FrameGate
 from services.camera.hog import (
     denoise_by_noise,
     denoise_low_light,
@@ -96,6 +97,13 @@ class DetectorConfig:
     hog_noise_floor: float | None = None
     # Photometric compression 255·(I/255)^γ after denoising (hog.gamma_compress; None = off).
     hog_gamma: float | None = None
+    # Frame classes with their own model (gate.py; each with its own fitted threshold and
+    # calibration; None = the class uses ``model``): backlit frames (≥ backlight_min_fraction
+    # of the frame at grey ≥ backlight_level) and low-light frames (mean < low_light_mean).
+    backlight_model: str | None = None
+    low_light_model: str | None = None
+    backlight_level: float = 250.0
+    backlight_min_fraction: float = 1e-3
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "pallet_detector") -> DetectorConfig:
@@ -122,10 +130,29 @@ class DetectorConfig:
         return asdict(self)
 
 
+# Model-fitted values a config may override: a frame class's own model keeps its own.
+_FITTED = ("threshold", "level_threshold", "correction", "cov_scale", "cov_floor_px")
+
+
 @dataclass
 class CameraIdentifier:
     filt: RootFilter
     config: DetectorConfig = field(default_factory=DetectorConfig)
+    # frame class → its own identifier (gate.py); empty = every frame uses ``filt``
+    specialists: dict[str, CameraIdentifier] = field(default_factory=dict, init=False,
+                                                     repr=False)
+    gate: FrameGate | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        c = self.config
+        for cls, path in (("backlight", c.backlight_model), ("low_light", c.low_light_model)):
+            if path is not None:  # a gated filter (gate.py), same detector settings
+                cfg = DetectorConfig(**{**c.to_dict(), "model": str(path), "backlight_model": None,
+                                        "low_light_model": None, **dict.fromkeys(_FITTED)})
+                self.specialists[cls] = CameraIdentifier.load(path, cfg)
+        if self.specialists:
+            self.gate = FrameGate(BacklightGate(c.backlight_level, c.backlight_min_fraction),
+                                  c.low_light_mean)
 
     @classmethod
     def load(cls, path: str | Path | None = None, config: DetectorConfig | None = None
@@ -146,6 +173,14 @@ class CameraIdentifier:
         t = self.config.threshold
         return float(t if t is not None else self.filt.meta.get("threshold", 0.0))
 
+    def threshold_for(self, low_light: bool) -> float:
+        """Detection threshold of a frame: denoised low-light frames have their own fitted
+        one when the model carries it (dark clutter scores higher, train.calibrate)."""
+        t = self.filt.meta.get("threshold_low_light")
+        if low_light and t is not None and self.config.threshold is None:
+            return float(t)
+        return self.threshold
+
     @property
     def level_threshold(self) -> float:
         t = self.config.level_threshold
@@ -162,6 +197,20 @@ class CameraIdentifier:
     def cov_scale(self) -> tuple[float, float]:
         c = self.config.cov_scale or self.filt.meta.get("cov_scale") or (1.0, 1.0)
         return float(c[0]), float(c[1])
+
+    def cov_scale_for(self, low_light: bool) -> tuple[float, float]:
+        """σ scale of a frame: denoised low-light frames have their own fitted scale when the
+        model carries one (their peaks scatter ~2× wider than the eq. 3.3 spread says)."""
+        c = self.filt.meta.get("cov_scale_low_light")
+        if low_light and c is not None and self.config.cov_scale is None:
+            return float(c[0]), float(c[1])
+        return self.cov_scale
+
+    def low_light(self, gray: np.ndarray) -> bool:
+        """The frame takes the low-light denoising (the mean-grey rule of preprocess)."""
+        t = self.config.low_light_mean
+        return (self.config.noise_blur_k is None and t is not None
+                and self.config.low_light_blur > 0 and float(gray.mean()) < t)
 
     @property
     def cov_floor(self) -> float:
@@ -290,6 +339,13 @@ class CameraIdentifier:
         if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim not in (2, 3):
             raise InputError("image: expected an HxW or HxWx3 uint8 array")
         gray = to_gray(image_bgr)
+        if self.gate is not None:
+            cls = self.gate(gray)
+            if cls in self.specialists:
+                out = self.specialists[cls].identify_debug(image_bgr, image_id, debug, **envelope)
+                for _, dbg in out:
+                    dbg["filter"] = cls
+                return out
         v_off = 0
         rows = None
         if self.config.roi is not None:
@@ -299,14 +355,16 @@ class CameraIdentifier:
                 raise InputError(f"roi {self.config.roi} outside the {gray.shape[0]}-row image")
             rows = (v0, v1)
             v_off = v0
+        low = self.low_light(gray)  # decided on the whole frame, like the denoising
         # Denoising decided on the whole frame, computed on the ROI rows only (same values).
         gray = preprocess(gray, self.config, gamma=self.hog_setting("hog_gamma"), rows=rows)
         scales, planes, maps = self.score_pyramid_planes(gray)
-        dets = nms(self.raw_detections(scales, maps), self.config.nms_overlap)
+        dets = nms(self.raw_detections(scales, maps, self.threshold_for(low)),
+                   self.config.nms_overlap)
         dets = dets[: self.config.max_detections]
         out = []
         corr = self.correction
-        a_u, a_v = self.cov_scale
+        a_u, a_v = self.cov_scale_for(low)
         floor = self.cov_floor
         reg = self.offset_regressor
         for det in dets:
@@ -331,7 +389,7 @@ class CameraIdentifier:
                 image_id=image_id, **envelope,
             )
             dbg = {"raw_peak": raw_peak, "std": std, "levels": n_lev, "scale": det.scale,
-                   "offset_px": du}
+                   "offset_px": du, "filter": "main", "low_light": low}
             if debug:
                 dbg["window"] = win
             out.append((ident, dbg))

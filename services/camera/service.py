@@ -28,7 +28,11 @@ def decode_bgr(meta, data: bytes) -> np.ndarray:
 
 def run(cfg: dict[str, Any]) -> None:
     cls = need("services.camera.identifier", "CameraIdentifier")
-    ident = cls.load(cfg["camera"].get("model"))
+    load_yaml = need("services.camera.cli", "load_camera_config")
+    default_yaml = need("services.camera.cli", "DEFAULT_CAMERA_YAML")
+    # the detector settings the model was calibrated with (denoising, backlight filter …)
+    _, det = load_yaml(cfg["camera"].get("yaml") or default_yaml)
+    ident = cls.load(cfg["camera"].get("model"), det)
     with Service("camera", cfg) as svc:
         k = svc.keys
         inbox = Inbox(size=1, ring=True)

@@ -109,6 +109,13 @@ class TrainConfig:
     mixture_hard: str = "both"  # K = 2: the conditions of component 1 ("both", "backlight",
     # "low_light"; the other hard condition then stays with the normal faces)
     mixture_min_positives: int = 50  # a relabelling that leaves a component fewer is skipped
+    # "backlight" / "low_light": train that frame class's gated filter (gate.py) — positives
+    # only from pallet images of the condition (every image still gives negatives).
+    # None = the main filter.
+    specialist: str | None = None
+    # Calibration frames: the frame classes (gate.FRAME_CLASSES) this filter will see; None =
+    # all. A filter is calibrated on the frames the gate gives it.
+    frames: tuple[str, ...] | None = None
     thr_margin: float = 0.15  # calibration: threshold above the best accepted clutter score
     thr_quantile: float = 0.10  # … but at most this quantile of the control pallet scores
     low_light_mean: float | None = None  # the detector's low-light denoising, also in training
@@ -194,16 +201,19 @@ def sim_renderer(distance: tuple[float, float] = (1.0, 6.0),
 
 
 def envelope_renderer(distance: tuple[float, float] = (1.5, 4.0),
-                      yaw_deg: tuple[float, float] = (-15.0, 15.0)) -> Renderer:
+                      yaw_deg: tuple[float, float] = (-15.0, 15.0),
+                      shares: tuple[float, float] = (0.15, 0.15)) -> Renderer:
     """Control images drawn exactly like the evaluation's (same scenario and condition
     streams as ``forksight eval camera``, on control seeds): the threshold, the eq. 5.10
-    correction and the σ scale are then fitted on the distribution they are judged on."""
+    correction and the σ scale are then fitted on the distribution they are judged on.
+    ``shares`` (low light, backlight): (0, 1) draws the same scenes all backlit, for the
+    backlight filter, which only ever sees backlit frames."""
     from types import SimpleNamespace
 
     def render(seed: int, no_pallets: bool, rng: np.random.Generator) -> Sample:
         from services.camera.evaluate import _render
 
-        img, truths, cond = _render(seed, no_pallets, distance, yaw_deg)
+        img, truths, cond = _render(seed, no_pallets, distance, yaw_deg, shares)
         return sample_from_render(SimpleNamespace(image=img, pallets=truths), seed, cond)
 
     return render
@@ -559,14 +569,20 @@ def train_filter(renderer: Renderer, cfg: TrainConfig,
     if K > 1 and (cfg.mirror_pair or cfg.latent_rounds):
         raise ValueError("mixture: not combined with mirror_pair or latent placement")
     P, N, Z = [], [], []  # Z: mixture component of every positive window
+    from services.camera.evaluate import condition_key
+
     for s in pos_imgs:
         lv = pyr(s)
         sel = (s.yaws >= 0) if cfg.mirror_pair else None
+        # a specialist's positives: its condition only (a training label); every image
+        # still gives negatives
+        use = cfg.specialist is None or condition_key(s.conditions) == cfg.specialist
         n0 = len(P)
-        P += positive_windows(lv, s, fshape, n_levels=cfg.pos_levels, faces=sel)
+        if use:
+            P += positive_windows(lv, s, fshape, n_levels=cfg.pos_levels, faces=sel)
         N += negative_windows(lv, s, fshape, rng, cfg.random_per_image // 2,
                               near=cfg.near_per_image, max_iou=cfg.neg_max_iou, loc=loc)
-        if cfg.flip or cfg.mirror_pair:
+        if use and (cfg.flip or cfg.mirror_pair):
             # pallet faces are left–right symmetric: mirrored images are positives (for a
             # mirrored pair, the mirror of a negative-yaw face is a positive-yaw face)
             fs = flip_sample(s)
@@ -709,7 +725,7 @@ def _match_control(out: list, s: Sample) -> tuple[list, int]:
             ident, dbg = out[best[1]]
             used.add(best[1])
             rows.append((ident.score, dbg["raw_peak"], dbg["std"], ident.bbox, tuple(c), float(d),
-                         dbg.get("window")))
+                         dbg.get("window"), bool(dbg.get("low_light", False))))
     excl = _excluded(s)
     fp = sum(1 for k, (ident, _) in enumerate(out) if ident.accepted and k not in used
              and _iou_cover(np.array([ident.bbox]), excl).max(initial=0.0) < 0.1)
@@ -719,7 +735,8 @@ def _match_control(out: list, s: Sample) -> tuple[list, int]:
 def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
               log: Callable[[str], None] = lambda s: None,
               base: dict[str, Any] | None = None,
-              offset_renderer: Renderer | None = None) -> dict[str, Any]:
+              offset_renderer: Renderer | None = None,
+              low_light_renderer: Renderer | None = None) -> dict[str, Any]:
     """Fit, on control images (seeds never used for the filter nor for evaluation), the
     detection threshold, the eq. 5.10 correction and the σ scale of the eq. 3.3 covariance,
     then run the calibrated detector on the control pallet images and count exactly like
@@ -761,6 +778,11 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
     neg = [renderer(CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + i, True,
                     np.random.default_rng([cfg.seed, 5, i]))
            for i in range(cfg.n_control_neg_images)]
+    routed = _routed_frames(cfg, base)
+    if routed is not None:  # a gated filter sees only the frames the gate routes to it
+        pos, neg = [s for s in pos if routed(s.gray)], [s for s in neg if routed(s.gray)]
+        log(f"{'+'.join(cfg.frames)} frames: {len(pos)} pallet + {len(neg)} clutter "
+            "control images routed to this filter")
     # One detection pass at the probe threshold serves both the threshold fit and the final
     # numbers: greedy NMS keeps a box depending only on higher-scoring boxes and the level
     # inclusion score is fixed, so the output at threshold t is exactly the probe output
@@ -774,13 +796,29 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
     neg_max = max((v for a in neg_acc_img for v in a), default=-1.0)
     q = float(np.quantile(scores, cfg.thr_quantile)) if scores else 0.0
     thr = float(min(neg_max + cfg.thr_margin, q))
+    # Dark frames have the highest clutter tail, and ~15 % of the control clutter is too
+    # few to see it: the low-light threshold comes from dark clutter frames of their own
+    # (``low_light_renderer``: the control scenes drawn all low-light), best accepted
+    # score + margin, never below ``thr`` and without the recall cap.
+    thr_low = None
+    if low_light_renderer is not None:
+        dark = [low_light_renderer(CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + i, True,
+                                   np.random.default_rng([cfg.seed, 5, i]))
+                for i in range(cfg.n_control_neg_images)]
+        dark = [s for s in dark if probe.low_light(s.gray)]
+        dark_max = max((d.score for s in dark for d in probe.identify(s.gray) if d.accepted),
+                       default=-1.0)
+        thr_low = float(max(thr, dark_max + cfg.thr_margin))
+        log(f"low-light threshold {thr_low:.3f}: best accepted score {dark_max:.3f} on "
+            f"{len(dark)} dark clutter frames")
     final = ident(thr)
     # Splits of the control pallet images: A (even index) fits the positional corrections
     # (offset regressor with the training images, eq. 5.10), B (odd) fits the σ scale, so
     # the NEES reported on A and the recall reported on B are not in-sample for those fits.
     rows, rows_b, fp = [], [], 0
     for i, (s, out) in enumerate(zip(pos, outs, strict=True)):
-        r, f = _match_control([(i_, d) for i_, d in out if i_.score > thr], s)
+        r, f = _match_control([(i_, d) for i_, d in out if i_.score > (
+            thr_low if thr_low is not None and d["low_light"] else thr)], s)
         (rows if i % 2 == 0 else rows_b).extend(r)
         fp += f
     reg = None
@@ -793,7 +831,8 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
             for i in range(cfg.n_pos_images):
                 s = offset_renderer(TRAIN_SEED_BASE + cfg.seed * 10_000 + i, False,
                                     np.random.default_rng([cfg.seed, 1, i]))
-                extra += _match_control(final.identify_debug(s.gray, debug=True), s)[0]
+                if routed is None or routed(s.gray):
+                    extra += _match_control(final.identify_debug(s.gray, debug=True), s)[0]
         fit_rows = [r for r in rows + extra
                     if np.hypot(*(np.subtract(r[4], r[1]))) <= 40.0]  # drop gross mismatches
         if len(fit_rows) >= 20:
@@ -806,7 +845,8 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
                 f"images), ridge α {reg.alpha:g}")
         else:
             log(f"offset regressor: only {len(fit_rows)} windows, not fitted")
-    fp_neg = sum(v > thr for a in neg_acc_img for v in a)
+    fp_neg = sum(v > thr for a, s in zip(neg_acc_img, neg, strict=True) for v in a
+                 if thr_low is None or v > thr_low or not probe.low_light(s.gray))
 
     def arrays(rs: list) -> tuple[np.ndarray, ...]:
         peaks = np.array([r[1] for r in rs], dtype=float).reshape(-1, 2)
@@ -827,19 +867,30 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
     else:
         log("calibration: WARNING no control pallet was accepted; neutral calibration")
         corr = PeakCorrection(0.0, 0.0)
-    cov_rows = rows_b if len(rows_b) >= 10 else rows + rows_b
-    if cov_rows:
-        peaks, stds, bboxes, targets = arrays(cov_rows)
+    def sigma_scale(rs: list) -> np.ndarray:
+        peaks, stds, bboxes, targets = arrays(rs)
         w = bboxes[:, 2] - bboxes[:, 0]
         h = bboxes[:, 3] - bboxes[:, 1]
         e = targets - (peaks + np.c_[corr.k_w * w, corr.k_h * h])
-        a = np.sqrt(np.maximum(np.mean((e**2 - floor**2) / np.maximum(stds, 1e-6) ** 2,
-                                       axis=0), 1e-6))
-    else:
-        a = np.ones(2)
+        return np.sqrt(np.maximum(np.mean((e**2 - floor**2) / np.maximum(stds, 1e-6) ** 2,
+                                          axis=0), 1e-6))
+
+    # σ scale per frame class: denoised low-light frames scatter wider than the others for
+    # the same eq. 3.3 spread, so each class gets its own (when it has ≥ 10 rows on split B)
+    classes = {}
+    for low in (False, True):
+        rb = [r for r in rows_b if r[7] == low]
+        ra = rb if len(rb) >= 10 else [r for r in rows + rows_b if r[7] == low]
+        if ra:
+            classes[low] = sigma_scale(ra)
+    a = classes.get(False, classes.get(True, np.ones(2)))
+    a_low = classes.get(True)
     info = {
         "threshold": thr, "level_threshold": level_thr,
         "correction": corr.to_dict(), "cov_scale": [float(a[0]), float(a[1])],
+        **({"cov_scale_low_light": [float(a_low[0]), float(a_low[1])]}
+           if a_low is not None and False in classes else {}),
+        **({"threshold_low_light": thr_low} if thr_low is not None else {}),
         "cov_floor_px": floor,
         **({"offset_regressor": {**reg.to_dict(), "windows": n_reg, "from_training_images":
                                  n_reg_train}} if reg is not None else {}),
@@ -864,6 +915,23 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
         f"{c['split_B']['pallets']}), false accepts {fp} + {fp_neg}, NEES A "
         f"{c['split_A']['nees_mean']}")
     return info
+
+
+def _routed_frames(cfg: TrainConfig, base: dict[str, Any] | None
+                   ) -> Callable[[np.ndarray], bool] | None:
+    """Which frames the filter being calibrated sees (``cfg.frames``; None = all)."""
+    if cfg.frames is None:
+        return None
+    from services.camera.gate import FRAME_CLASSES, BacklightGate, FrameGate
+
+    bad = set(cfg.frames) - set(FRAME_CLASSES)
+    if bad or not cfg.frames:
+        raise ValueError(f"frames {cfg.frames!r}: classes of {', '.join(FRAME_CLASSES)}")
+    b = base or {}
+    gate = FrameGate(BacklightGate(float(b.get("backlight_level", 250.0)),
+                                   float(b.get("backlight_min_fraction", 1e-3))),
+                     b.get("low_light_mean", cfg.low_light_mean))
+    return lambda g: gate(g) in cfg.frames
 
 
 def _truths(s: Sample) -> list[Any]:

@@ -61,7 +61,10 @@ def decide_cmd(
         raise InputError(f"decide needs the laser, camera and fusion services: {exc}") from exc
     t_img = int(image_t_ns) if image_t_ns is not None else int(scans[-1].t_ns)
     laser_ids = identify(scans, cal.pallet_profile)
-    cam = CameraIdentifier.load(camera_model)
+    from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config
+
+    _, det = load_camera_config(DEFAULT_CAMERA_YAML)  # the calibrated detector settings
+    cam = CameraIdentifier.load(camera_model, det)
     camera_ids = cam.identify(img, image_id=image.name, timestamp=Timestamp.from_ns(t_img))
     fused = fuse(laser_ids, camera_ids, cal, laser_t_ns=int(scans[-1].t_ns), camera_t_ns=t_img)
     cfg = SafetyConfig(p_pick=p_pick)

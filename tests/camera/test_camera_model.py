@@ -14,14 +14,43 @@ from services.camera.train import EVAL_SEED_MIN, fully_visible
 
 @pytest.fixture(scope="module")
 def idf() -> CameraIdentifier:
+    """The deployed pipeline: camera.yaml's settings, the main and the backlight model."""
+    from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config
+
     assert DEFAULT_MODEL.is_file(), "the trained model must be committed"
-    return CameraIdentifier.load()
+    _, cfg = load_camera_config(DEFAULT_CAMERA_YAML)
+    assert cfg.backlight_model is not None, "camera.yaml names the backlight model"
+    return CameraIdentifier.load(None, cfg)
 
 
 def test_model_meta_has_fitted_calibration(idf):
-    m = idf.filt.meta
-    assert {"threshold", "correction", "cov_scale", "training", "control"} <= set(m)
-    assert m["training"]["train_scenario_seeds"][1] < EVAL_SEED_MIN
+    for f in (idf.filt, idf.specialists["backlight"].filt):
+        m = f.meta
+        assert {"threshold", "correction", "cov_scale", "training", "control"} <= set(m)
+        assert m["training"]["train_scenario_seeds"][1] < EVAL_SEED_MIN
+
+
+def test_committed_pipeline_finds_a_backlit_pallet_with_the_backlight_filter(idf):
+    from forksight.geometry import Pose2
+    from forksight.sim.camera import ImageConditions, render_image
+    from forksight.sim.rig import Rig
+    from forksight.sim.scene import PalletInstance, Scene
+
+    scene = Scene(seed=3)
+    rig = Rig()
+    laser = rig.world_T_laser(Pose2())
+    scene.add_pallet(PalletInstance("p1", Pose2(laser.t[0] + 2.4, -0.1, np.radians(-4.0))))
+    res = render_image(scene, rig.world_T_camera(Pose2()), rig.intrinsics,
+                       np.random.default_rng(7), ImageConditions(backlight=True))
+    truth = res.pallets[0]
+    assert truth.visible
+    out = idf.identify_debug(res.image)
+    acc = [(d, dbg) for d, dbg in out if d.accepted]
+    assert len(acc) == 1, [(d.score, d.reason) for d, _ in out]
+    d, dbg = acc[0]
+    assert dbg["filter"] == "backlight"
+    assert _iou(d.bbox, truth.bbox) > 0.5
+    assert np.hypot(d.peak[0] - truth.face_center_px[0], d.peak[1] - truth.face_center_px[1]) < 12
 
 
 def test_committed_model_finds_the_pallet_in_a_rendered_scene(idf):
