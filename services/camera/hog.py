@@ -413,9 +413,14 @@ def denoise_low_light(gray: np.ndarray, mean_below: float | None, sigma: float,
     whose mean grey level is below ``mean_below`` is smoothed with a Gaussian of ``sigma`` px
     (the same step in training and detection, so the filter sees what it will be shown).
     ``rows``: return only these rows (the decision is still the whole frame's)."""
-    if mean_below is None or sigma <= 0 or float(gray.mean()) >= mean_below:
+    if not takes_low_light_blur(gray, mean_below, sigma):
         return _rows(gray, rows)
     return _blur(gray, sigma, rows)
+
+
+def takes_low_light_blur(gray: np.ndarray, mean_below: float | None, sigma: float) -> bool:
+    """The mean-grey rule of ``denoise_low_light`` (also the low-light frame class)."""
+    return mean_below is not None and sigma > 0 and float(gray.mean()) < mean_below
 
 
 _IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)

@@ -24,6 +24,7 @@ from services.camera.hog import (
     mirror_features,
     plane_pyramid,
     pyramid_scales,
+    takes_low_light_blur,
     to_gray,
 )
 from services.camera.model import RootFilter, score_planes_max
@@ -208,9 +209,9 @@ class CameraIdentifier:
 
     def low_light(self, gray: np.ndarray) -> bool:
         """The frame takes the low-light denoising (the mean-grey rule of preprocess)."""
-        t = self.config.low_light_mean
-        return (self.config.noise_blur_k is None and t is not None
-                and self.config.low_light_blur > 0 and float(gray.mean()) < t)
+        c = self.config
+        return c.noise_blur_k is None and takes_low_light_blur(gray, c.low_light_mean,
+                                                               c.low_light_blur)
 
     @property
     def cov_floor(self) -> float:
