@@ -342,11 +342,17 @@ class CameraIdentifier:
         gray = to_gray(image_bgr)
         if self.gate is not None:
             cls = self.gate(gray)
-            if cls in self.specialists:
-                out = self.specialists[cls].identify_debug(image_bgr, image_id, debug, **envelope)
+            if cls in self.specialists:  # the frame class's own filter, on the same grey
+                out = self.specialists[cls]._identify_gray(gray, image_id, debug, envelope)
                 for _, dbg in out:
                     dbg["filter"] = cls
                 return out
+        return self._identify_gray(gray, image_id, debug, envelope)
+
+    def _identify_gray(self, gray: np.ndarray, image_id: str | None, debug: bool,
+                       envelope: dict[str, Any]
+                       ) -> list[tuple[CameraIdentification, dict[str, Any]]]:
+        """identify_debug on the frame's grey image with this identifier's own filter."""
         v_off = 0
         rows = None
         if self.config.roi is not None:
