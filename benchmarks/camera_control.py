@@ -25,14 +25,17 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from forksight.uncertainty import nees, nees_band  # noqa: E402
+from services.camera.burst import identify_window, is_dark  # noqa: E402
 from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config  # noqa: E402
 from services.camera.evaluate import (  # noqa: E402
     EvalConfig,
     _iou,
     _render,
     condition_key,
+    render_window,
     score_image,
 )
+from services.camera.hog import to_gray  # noqa: E402
 from services.camera.identifier import CameraIdentifier, DetectorConfig  # noqa: E402
 
 CACHE = Path("var/camera_ctl_env")
@@ -69,15 +72,34 @@ def control_image(seed: int, no_pallets: bool) -> tuple[np.ndarray, list[_Truth]
         return z["gray"], [_Truth(t) for t in meta["truths"]], meta["cond"]
 
 
+def control_window(idf: CameraIdentifier, seed: int, no_pallets: bool
+                   ) -> tuple[list[np.ndarray], list[_Truth], dict]:
+    """The camera service's frame window for one control scene (burst.py): the cached
+    single frame, or — for a dark scene drawn without motion blur when the detector averages
+    ``burst_frames`` — its stationary window (cached separately, as grey frames)."""
+    gray, truths, cond = control_image(seed, no_pallets)
+    k = int(idf.config.burst_frames)
+    if k <= 1 or cond.get("motion_blur_px") or not is_dark(idf, gray):
+        return [gray], truths, cond
+    f = CACHE / f"burst{k}" / f"{seed}_{'neg' if no_pallets else 'pos'}.npy"
+    if not f.is_file():
+        ecfg = EvalConfig()
+        window, _, _ = render_window(seed, no_pallets, ecfg.distance, ecfg.yaw_deg, burst=k)
+        f.parent.mkdir(parents=True, exist_ok=True)
+        np.save(f, np.stack([to_gray(w).astype(np.uint8) for w in window]))
+    return list(np.load(f)), truths, cond
+
+
 def run(idf: CameraIdentifier, n_pos: int, n_neg: int, pos_base: int = POS_BASE,
         neg_base: int = NEG_BASE) -> tuple[dict, list[dict]]:
     ecfg = EvalConfig()
     rows: list[dict] = []
     errors, covs = [], []
-    fp_pos = 0
+    fp_pos = averaged = averaged_neg = 0
     for i in range(n_pos):
-        gray, truths, cond = control_image(pos_base + i, False)
-        out = idf.identify_debug(gray)
+        window, truths, cond = control_window(idf, pos_base + i, False)
+        out, _, n_avg = identify_window(idf, window)
+        averaged += n_avg > 1
         idents = [d for d, _ in out]
         dbg = {d.id: g for d, g in out}
         key = condition_key(cond)
@@ -86,7 +108,7 @@ def run(idf: CameraIdentifier, n_pos: int, n_neg: int, pos_base: int = POS_BASE,
         for f in faces:
             t, m = f.truth, f.match
             near = [d for d in idents if _iou(d.bbox, t.bbox) > 0.1]
-            row = {"seed": pos_base + i, "cond": key, "d": round(t.distance, 3),
+            row = {"seed": pos_base + i, "cond": key, "frames": n_avg, "d": round(t.distance, 3),
                    "yaw_deg": round(float(np.degrees(t.yaw)), 2), "bbox": list(t.bbox),
                    "center": list(t.face_center_px), "matched": m is not None,
                    "near": [(round(d.score, 3), d.accepted, d.reason) for d in near],
@@ -102,8 +124,10 @@ def run(idf: CameraIdentifier, n_pos: int, n_neg: int, pos_base: int = POS_BASE,
     neg_scores = []
     fa = 0
     for i in range(n_neg):
-        gray, _, _ = control_image(neg_base + i, True)
-        idents = idf.identify(gray)
+        window, _, _ = control_window(idf, neg_base + i, True)
+        out, _, n_avg = identify_window(idf, window)
+        idents = [d for d, _ in out]
+        averaged_neg += n_avg > 1
         fa += sum(d.accepted for d in idents)
         acc = [d.score for d in idents if d.accepted]
         neg_scores.append(max(acc, default=float("nan")))
@@ -127,6 +151,8 @@ def run(idf: CameraIdentifier, n_pos: int, n_neg: int, pos_base: int = POS_BASE,
         "false_accepted_clutter": int(fa), "clutter_images": n_neg,
         "false_accepted_pallet_images": int(fp_pos),
         "clutter_max_accepted_score": float(np.nanmax(neg_scores)) if fa else None,
+        "burst_frames": int(idf.config.burst_frames), "pallet_images_averaged": averaged,
+        "clutter_images_averaged": averaged_neg,
     }
     return summ, rows
 

@@ -71,6 +71,15 @@ class Envelope(BaseModel):
         return self.timestamp.ns
 
 
+MOVING_EPS = 0.01  # m/s and rad/s: below both the vehicle stands still
+
+
+def is_moving(v: float, omega: float) -> bool:
+    """The services' motion test on the odometry twist: a standing vehicle's laser scans
+    and camera frames may be combined (stationary windows), a moving one's may not."""
+    return abs(v) > MOVING_EPS or abs(omega) > MOVING_EPS
+
+
 class Odometry(Envelope):
     """Vehicle pose in ``frame_id`` (world/odom) with covariance and body velocities."""
 
@@ -80,6 +89,10 @@ class Odometry(Envelope):
     v: float = 0.0
     omega: float = 0.0
     _c = field_validator("covariance")(_square(3))
+
+    @property
+    def moving(self) -> bool:
+        return is_moving(self.v, self.omega)
 
 
 class CameraImage(Envelope):

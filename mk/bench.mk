@@ -42,9 +42,9 @@ qualify-fusion: $(STAMP)
 	  --fit-pools docs/qualification/fusion_pools_fit.json --json $(QUAL)/fusion.json \
 	  --report $(QUAL)/fusion.md --plots $(QUAL)/fusion_plots
 
-# held-out camera evaluation on the committed model (~15 min)
+# held-out camera evaluation on the committed model (~7 min; the reported fresh seed)
 qualify-camera: $(STAMP)
 	@mkdir -p $(QUAL)
-	$(ONE_CORE) $(VENV)/bin/forksight eval camera --seed 1000000 --positives 200 --negatives 1000 \
+	$(ONE_CORE) $(VENV)/bin/forksight eval camera --seed 1010000 --positives 200 --negatives 1000 \
 	  --json $(QUAL)/camera.json --markdown $(QUAL)/camera_table.md \
 	  --draw-dir $(QUAL)/camera_examples

@@ -40,6 +40,7 @@ class CameraIdentBatch(Envelope):
     image_id: str = ""
     items: list[CameraIdentification] = Field(default_factory=list)
     error: str | None = None
+    frames: int = 1  # still frames the image averaged (services/camera/burst.py)
 
 
 class FusedBatch(Envelope):

@@ -29,7 +29,7 @@ DEFAULTS: dict[str, Any] = {
     "laser": {"profile": "epal", "scans": 1, "window_s": 1.0, "config": {}},
     # yaml: camera YAML with the pallet_detector settings (None = the packaged
     # services/camera/camera.yaml); model: override its model file
-    "camera": {"model": None, "yaml": None},
+    "camera": {"model": None, "yaml": None, "window_s": 1.6},  # window_s: burst span
     "fusion": {"max_camera_age_s": 0.5, "config": {}},
     "safety": {
         "stale_s": 1.5,  # identifications older than this cannot support a PICK

@@ -68,6 +68,7 @@ class ImageConditions:
     light_azimuth_deg: float | None = None  # None = random
     ambient: float = 0.6
     optics_blur_sigma: float = 0.5  # px, the lens's own point spread
+    frames: int = 1  # frames a standing camera averages (same exposure, independent noise)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, source: str = "conditions") -> ImageConditions:
@@ -88,6 +89,10 @@ class ImageConditions:
                 kw[k] = v
             elif v is None and default is None:
                 kw[k] = None
+            elif k == "frames":
+                if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                    raise InputError(f"{source}: frames must be an integer ≥ 1, got {v!r}")
+                kw[k] = v
             else:
                 if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                     raise InputError(f"{source}: {k} must be a finite number, got {v!r}")
@@ -118,6 +123,9 @@ class RenderResult:
     pallets: list[PalletTruth]
     depth: np.ndarray | None  # H×W float32, optical-axis depth (m), inf = nothing
     labels: np.ndarray | None = None  # H×W int32 scene cuboid index, -1 floor, -2 nothing
+    # conditions.frames > 1: the standing camera's burst, K×H×W×3 uint8 frames of the same
+    # exposure with independent noise; ``image`` is its first frame (= the frames=1 render)
+    burst: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------- projection
@@ -484,11 +492,11 @@ def render_image(
         spread = _wide_blur(reflect.reshape(H, W), 8.0 * W / 1024, 20.0 * W / 1024)
         emis = emis + spread * (labels == _FLOOR_ID)
 
-    img = _sensor(img, emis, cond, rng, intrinsics)
+    frames = _sensor(img, emis, cond, rng, intrinsics)
     truths = [
         pallet_truth(p, world_T_camera, intrinsics, depth, scan_height) for p in scene.pallets
     ]
-    return RenderResult(img, truths, depth, labels)
+    return RenderResult(frames[0], truths, depth, labels, frames if len(frames) > 1 else None)
 
 
 def _wide_blur(img: np.ndarray, sx: float, sy: float, k: int = 4) -> np.ndarray:
@@ -512,7 +520,8 @@ def _sensor(
     img: np.ndarray, emis: np.ndarray, cond: ImageConditions, rng: np.random.Generator,
     intr: CameraIntrinsics,
 ) -> np.ndarray:
-    """Exposure, glare, vignetting, blur, motion blur, noise, quantisation."""
+    """Exposure, glare, vignetting, blur, motion blur, noise, quantisation: the
+    ``cond.frames`` frames (K×H×W×3 uint8) of one exposure."""
     H, W = img.shape[:2]
     exposure = cond.brightness * math.exp(rng.normal(0.0, cond.exposure_jitter))
     if cond.low_light:
@@ -542,6 +551,16 @@ def _sensor(
     read = cond.noise_sigma * (3.0 if cond.low_light else 1.0)
     if cond.low_light:
         read = max(read, 8.0)
+    # a standing camera's burst: the same exposure, independent read + shot noise per frame;
+    # the first frame draws exactly what a single frame draws
+    return np.stack([_noisy_frame(img, read, cond, rng) for _ in range(max(1, cond.frames))])
+
+
+def _noisy_frame(img: np.ndarray, read: float, cond: ImageConditions,
+                 rng: np.random.Generator) -> np.ndarray:
+    """One exposure of the (noise-free) sensor irradiance ``img``: read + shot noise,
+    quantisation."""
+    H, W = img.shape[:2]
     if read > 0:
         # read + shot noise on luminance at full resolution, colour noise at half (demosaicing
         # spreads chroma noise over neighbouring pixels)
@@ -550,7 +569,7 @@ def _sensor(
         n_l = rng.standard_normal((H, W), dtype=np.float32)
         n_c = rng.standard_normal(((H + 1) // 2, (W + 1) // 2, 3), dtype=np.float32)
         n_c = cv2.resize(n_c, (W, H), interpolation=cv2.INTER_LINEAR)
-        img += (n_c * 0.6 + (n_l * 0.8)[..., None]) * sig[..., None]
+        img = img + (n_c * 0.6 + (n_l * 0.8)[..., None]) * sig[..., None]
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 

@@ -16,6 +16,9 @@
 # trained on backlit pallets and calibrated on backlit control frames; the main model is
 # calibrated on the other frames (services/camera/gate.py, camera_training.md, eighth round).
 # low_light_model (null): the same for dark frames — measured, not adopted.
+# burst_frames: a dark frame taken while the vehicle stands still is identified on the mean
+# of the last 3 still frames (services/camera/burst.py; noise / √3), with the σ scale the
+# model fitted for dark bursts (`forksight train camera-burst`); 1 = single frames only.
 image_width: 1024
 image_height: 768
 camera_name: camera
@@ -69,6 +72,7 @@ pallet_detector:
   backlight_model: models/pallet_hog_backlight.npz
   backlight_level: 250.0
   backlight_min_fraction: 0.001
+  burst_frames: 3
   low_light_model: null
   low_light_mean: 36.0
   low_light_blur: 3.0

@@ -207,8 +207,27 @@ def train_camera(
     if not specialist and (classes is None or "low_light" in classes):
         dark = T.cached(T.envelope_renderer(shares=(1.0, 0.0)),
                         str(cache / "control_env_low_light") if cache is not None else None)
+    # a standing camera averages dark frames (burst.py): the dark-frame threshold also sees
+    # the calibration clutter scenes as bursts, and the bursts get their own σ scale below
+    burst = int(det.burst_frames) if dark is not None else 1
+    dark_windows = None
+    if burst > 1:
+        dark_windows = T.dark_window_renderer(
+            burst, str(cache / f"control_burst{burst}_low_light_neg") if cache is not None
+            else None)
     cal = T.calibrate(filt, control, cfg, log=con.print, base=base, offset_renderer=renderer,
-                      low_light_renderer=dark)
+                      low_light_renderer=dark, dark_windows=dark_windows, burst=burst)
+    if burst > 1:
+        from dataclasses import replace
+
+        from services.camera.identifier import CameraIdentifier, DetectorConfig
+
+        fitted = replace(filt, meta={**filt.meta, **cal})
+        det_b = DetectorConfig(**{**det.to_dict(), "roi": None, "backlight_model": None,
+                                  "low_light_model": None})
+        cal = {**cal, **T.calibrate_burst(CameraIdentifier(fitted, det_b), cfg, burst,
+                                          cfg.n_control_images, log=con.print,
+                                          cache_dir=str(cache) if cache is not None else None)}
     if calibrate_only is not None:
         training = {**training, "calibration_only_seconds": time.perf_counter() - c1,
                     "calibration_config": {"n_control_images": cfg.n_control_images,
@@ -240,6 +259,9 @@ def eval_camera(
     draw_dir: Path | None = typer.Option(None, "--draw-dir", help="Write example drawings."),
     camera: Path = typer.Option(DEFAULT_CAMERA_YAML, "--camera", help="Camera YAML."),
     model: Path | None = typer.Option(None, "--model"),
+    burst: int | None = typer.Option(
+        None, "--burst", help="Frames a standing camera averages in low light (burst.py); "
+        "default: the camera YAML's burst_frames; 1 = single frames only."),
 ) -> None:
     """Evaluate on fresh held-out simulated images and time against OpenCV's HOG."""
     from rich.console import Console
@@ -254,8 +276,12 @@ def eval_camera(
         raise InputError(f"--seed {seed}: evaluation seeds must be ≥ {EVAL_SEED_MIN} "
                          "(lower seeds are used for training and control images)")
     con = Console(stderr=True)
+    if burst is not None and not 1 <= burst <= 30:
+        raise InputError(f"--burst {burst}: must be 1–30")
     _, cfg = load_camera_config(camera)
     cfg.roi = None  # evaluation runs on full frames; the ROI is timed separately
+    if burst is not None:
+        cfg.burst_frames = burst
     idf = CameraIdentifier.load(model, cfg)
     def checkpoint(partial: dict[str, Any]) -> None:  # long runs: keep partial results
         if json_out is not None:
@@ -272,7 +298,50 @@ def eval_camera(
     sys.stdout.write(json.dumps({k: v for k, v in res.items() if k != "misses"}, indent=2) + "\n")
 
 
+def train_camera_burst(
+    model: Path = typer.Argument(..., help="Camera model file to add the burst σ scale to."),
+    out: Path | None = typer.Option(None, "--out", help="Write here (default: in place)."),
+    burst: int = typer.Option(3, "--burst", help="Still frames a dark burst averages."),
+    images: int = typer.Option(400, "--images", help="Calibration pallet scenes (drawn all "
+                               "low-light; those without motion blur are averaged)."),
+    camera: Path = typer.Option(DEFAULT_CAMERA_YAML, "--camera", help="Camera YAML."),
+    cache: Path | None = typer.Option(None, "--cache", help="Cache the rendered windows here."),
+) -> None:
+    """Fit the σ scale of dark bursts (services/camera/burst.py) on calibration scenes."""
+    import time
+
+    from rich.console import Console
+
+    from services.camera import train as T
+    from services.camera.identifier import CameraIdentifier
+    from services.camera.model import RootFilter
+
+    if not 2 <= burst <= 30 or images < 10:
+        raise InputError("--burst: 2–30; --images ≥ 10")
+    if not model.is_file():
+        raise InputError(f"{model}: no such camera model file")
+    con = Console(stderr=True)
+    _, det = load_camera_config(camera)
+    det.model, det.burst_frames, det.roi = str(model), burst, None
+    det.backlight_model = det.low_light_model = None  # bursts are dark frames: main filter
+    idf = CameraIdentifier.load(model, det)
+    cfg = T.TrainConfig(seed=int(idf.filt.meta.get("training", {}).get("config", {})
+                                 .get("seed", 0)))
+    t0 = time.perf_counter()
+    try:
+        add = T.calibrate_burst(idf, cfg, burst, images, log=con.print,
+                                cache_dir=str(cache) if cache is not None else None)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    add["burst_calibration"]["seconds"] = round(time.perf_counter() - t0, 1)
+    filt = RootFilter.load(model)
+    filt.meta = {**filt.meta, **add}
+    filt.save(out or model)
+    sys.stdout.write(json.dumps(add, indent=2) + "\n")
+
+
 def register(groups: dict[str, typer.Typer], root: typer.Typer) -> None:
     groups["identify"].command("camera")(identify_camera)
     groups["train"].command("camera")(train_camera)
+    groups["train"].command("camera-burst")(train_camera_burst)
     groups["eval"].command("camera")(eval_camera)

@@ -22,6 +22,7 @@ import numpy as np
 from forksight.errors import InputError
 from forksight.messages import CameraIdentification
 from forksight.uncertainty import nees, nees_band
+from services.camera.burst import identify_window
 from services.camera.identifier import CameraIdentifier, DetectorConfig, draw_identifications
 from services.camera.train import EVAL_SEED_MIN, fully_visible, sample_conditions
 
@@ -45,6 +46,17 @@ def _render(seed: int, no_pallets: bool, distance: tuple[float, float],
             ) -> tuple[np.ndarray, list[Any], dict[str, Any]]:
     """One evaluation scene; ``shares`` (low light, backlight) = the evaluation's draw, or
     e.g. (0, 1) for the same scenes all backlit (the backlight filter's calibration)."""
+    window, truths, cond = render_window(seed, no_pallets, distance, yaw, shares)
+    return window[-1], truths, cond
+
+
+def render_window(seed: int, no_pallets: bool, distance: tuple[float, float],
+                  yaw: tuple[float, float], shares: tuple[float, float] = (0.15, 0.15),
+                  burst: int = 1) -> tuple[list[np.ndarray], list[Any], dict[str, Any]]:
+    """The camera service's frame window for one scene (oldest → newest): ``burst`` frames
+    of the standing camera when the scene was drawn without motion blur (the vehicle stands
+    still), else the single frame. The newest frame is the burst's first draw, which is the
+    single-frame render, so frames that burst.py does not average are ``_render``'s."""
     from forksight.sim.camera import ImageConditions, render_image
     from forksight.sim.scenarios import random_scenario
 
@@ -52,9 +64,17 @@ def _render(seed: int, no_pallets: bool, distance: tuple[float, float],
     scn = random_scenario(seed, n_pallets=(1, 2), distance=distance, yaw_deg=yaw,
                           distractors=True, no_pallets=no_pallets,
                           n_distractors=(3, 6) if no_pallets else (2, 5))
+    still = burst > 1 and not cond.get("motion_blur_px")
+    c = ImageConditions.from_dict({**cond, "frames": burst} if still else cond)
     res = render_image(scn.scene, scn.world_T_camera(), scn.rig.intrinsics,
-                       np.random.default_rng([seed, 12]), ImageConditions.from_dict(cond))
-    return res.image, res.pallets, cond
+                       np.random.default_rng([seed, 12]), c)
+    window = [res.image] if res.burst is None else [*res.burst[1:], res.burst[0]]
+    return window, res.pallets, cond
+
+
+def _shown(gray: np.ndarray) -> np.ndarray:
+    """An averaged burst (float grey) as the uint8 picture the drawings show."""
+    return np.clip(np.rint(gray), 0, 255).astype(np.uint8)
 
 
 def _match(idents: list[CameraIdentification], truth: Any) -> CameraIdentification | None:
@@ -141,22 +161,26 @@ def opencv_people_hog() -> Callable[[np.ndarray], Any]:
     return lambda img: hog.detectMultiScale(img)
 
 
-def time_pipelines(idf: CameraIdentifier, frames: list[np.ndarray], roi: tuple[int, int]
+def time_pipelines(idf: CameraIdentifier, frames: list[Any], roi: tuple[int, int]
                    ) -> dict[str, float]:
     """Median ms per frame, single thread, same frames: full 1024×768, 1024×250 ROI, and
-    OpenCV's people detector on the full frame (all including their own grey conversion)."""
+    OpenCV's people detector on the full frame (all including their own grey conversion).
+    An item of ``frames`` may be a frame window (render_window): ours then include the
+    burst's averaging (burst.py) of a dark window, OpenCV gets the newest frame."""
     cv2.setNumThreads(1)
     base = opencv_people_hog()
     roi_idf = CameraIdentifier(idf.filt, DetectorConfig(**{**idf.config.to_dict(), "roi": roi}))
     t_full, t_roi, t_cv = [], [], []
-    idf.identify(frames[0])  # warm caches once
-    for img in frames:
+    windows = [w if isinstance(w, list) else [w] for w in frames]
+    idf.identify(windows[0][-1])  # warm caches once
+    for w in windows:
         t = time.perf_counter()
-        idf.identify(img)
+        identify_window(idf, w)
         t_full.append(1e3 * (time.perf_counter() - t))
         t = time.perf_counter()
-        roi_idf.identify(img)
+        identify_window(roi_idf, w)
         t_roi.append(1e3 * (time.perf_counter() - t))
+        img = w[-1]
         t = time.perf_counter()
         base(img)
         t_cv.append(1e3 * (time.perf_counter() - t))
@@ -183,16 +207,22 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
     errors, covs = [], []
     by_cond: dict[str, list[int]] = {"low_light": [0, 0], "backlight": [0, 0], "normal": [0, 0]}
     fp_pos_images = 0
-    frames: list[np.ndarray] = []
+    frames: list[list[np.ndarray]] = []
     examples: dict[str, Any] = {}
     misses: list[dict[str, Any]] = []  # counted faces without an accepted identification
     off_target: list[dict[str, Any]] = []  # accepted, but the peak > max_error_px off
+    burst = int(idf.config.burst_frames)
+    bursts = {"pallet_images_averaged": 0, "negative_images_averaged": 0}
     for i in range(cfg.positives):
         seed = cfg.seed + i
-        img, truths, cond = _render(seed, False, cfg.distance, cfg.yaw_deg)
+        window, truths, cond = render_window(seed, False, cfg.distance, cfg.yaw_deg,
+                                             burst=burst)
         if len(frames) < cfg.timing_frames:
-            frames.append(img)
-        idents = idf.identify(img, image_id=f"eval-{seed}")
+            frames.append(window)
+        out, x, n_avg = identify_window(idf, window, image_id=f"eval-{seed}")
+        idents = [d for d, _ in out]
+        img = window[-1] if n_avg == 1 else _shown(x)
+        bursts["pallet_images_averaged"] += n_avg > 1
         key = condition_key(cond)
         faces, fp = score_image(idents, truths, cfg)
         n_here = len(faces)
@@ -255,6 +285,7 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
             "negative_max_score_median": (float(np.median(neg["scores"]))
                                           if neg["scores"] else None),
             "misses": misses, "accepted_off_target": off_target,
+            "burst_frames": burst, **bursts,
         }
         if len(E):
             vals = nees(E, C)
@@ -279,8 +310,11 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
 
     for i in range(cfg.negatives):
         seed = cfg.seed + NEG_OFFSET + i
-        img, _, cond = _render(seed, True, cfg.distance, cfg.yaw_deg)
-        idents = idf.identify(img, image_id=f"eval-neg-{seed}")
+        window, _, cond = render_window(seed, True, cfg.distance, cfg.yaw_deg, burst=burst)
+        out, x, n_avg = identify_window(idf, window, image_id=f"eval-neg-{seed}")
+        idents = [d for d, _ in out]
+        img = window[-1] if n_avg == 1 else _shown(x)
+        bursts["negative_images_averaged"] += n_avg > 1
         neg["false_accepted"] += sum(d.accepted for d in idents)
         if any(d.accepted for d in idents):  # which frames, for the analysis
             neg.setdefault("false_accepts", []).append({
@@ -324,6 +358,13 @@ def markdown_table(r: dict[str, Any]) -> str:
         f"| pallets accepted, peak ≤ {r['max_error_px']:.0f} px "
         f"({r['distance_m'][0]}–{r['distance_m'][1]} m, ±{r['yaw_deg'][1]:.0f}°) | ≥ 97 % | "
         f"{r['accepted']}/{r['pallets']} = {100 * r['accepted_ratio']:.1f} % |",
+        "| by condition: normal / low light / backlight | — | " + ", ".join(
+            f"{c['accepted']}/{c['pallets']}" for c in
+            (r["by_condition"][k] for k in ("normal", "low_light", "backlight"))) + " |",
+        f"| dark still scenes identified on a {r.get('burst_frames', 1)}-frame burst "
+        "(burst.py) | — | "
+        f"{r.get('pallet_images_averaged', 0)} pallet + "
+        f"{r.get('negative_images_averaged', 0)} clutter images |",
         f"| peak error median / p95 (px) | — | {f(r['peak_error_px_median'])} / "
         f"{f(r['peak_error_px_p95'])} |",
         f"| accepted detections on clutter images without pallets | 0 on ≥ 1000 | "

@@ -105,6 +105,9 @@ class DetectorConfig:
     low_light_model: str | None = None
     backlight_level: float = 250.0
     backlight_min_fraction: float = 1e-3
+    # Stationary low-light burst (burst.py): a dark frame is identified on the mean of the
+    # last ``burst_frames`` frames taken while the vehicle stood still (1 = off).
+    burst_frames: int = 1
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "pallet_detector") -> DetectorConfig:
@@ -125,6 +128,10 @@ class DetectorConfig:
             raise InputError(f"{where}.image_scale: {cfg.image_scale} outside 0.1–2.0")
         if cfg.cov_scale is not None:
             cfg.cov_scale = (float(cfg.cov_scale[0]), float(cfg.cov_scale[1]))
+        if isinstance(cfg.burst_frames, bool) or not isinstance(cfg.burst_frames, int) \
+                or not 1 <= cfg.burst_frames <= 30:
+            raise InputError(f"{where}.burst_frames: must be an integer 1–30, "
+                             f"got {cfg.burst_frames!r}")
         return cfg
 
     def to_dict(self) -> dict[str, Any]:
@@ -199,10 +206,14 @@ class CameraIdentifier:
         c = self.config.cov_scale or self.filt.meta.get("cov_scale") or (1.0, 1.0)
         return float(c[0]), float(c[1])
 
-    def cov_scale_for(self, low_light: bool) -> tuple[float, float]:
+    def cov_scale_for(self, low_light: bool, frames: int = 1) -> tuple[float, float]:
         """σ scale of a frame: denoised low-light frames have their own fitted scale when the
-        model carries one (their peaks scatter ~2× wider than the eq. 3.3 spread says)."""
-        c = self.filt.meta.get("cov_scale_low_light")
+        model carries one (their peaks scatter ~2× wider than the eq. 3.3 spread says), and
+        a dark burst of several still frames (burst.py) its own again (less noise)."""
+        meta = self.filt.meta
+        c = meta.get("cov_scale_low_light")
+        if low_light and frames > 1 and meta.get("cov_scale_low_light_burst") is not None:
+            c = meta["cov_scale_low_light_burst"]
         if low_light and c is not None and self.config.cov_scale is None:
             return float(c[0]), float(c[1])
         return self.cov_scale
@@ -329,28 +340,32 @@ class CameraIdentifier:
         return peak, std, len(subs)
 
     def identify(self, image_bgr: np.ndarray, image_id: str | None = None,
-                 **envelope: Any) -> list[CameraIdentification]:
-        return [d for d, _ in self.identify_debug(image_bgr, image_id, **envelope)]
+                 frames: int = 1, **envelope: Any) -> list[CameraIdentification]:
+        return [d for d, _ in self.identify_debug(image_bgr, image_id, frames=frames,
+                                                  **envelope)]
 
     def identify_debug(self, image_bgr: np.ndarray, image_id: str | None = None,
-                       debug: bool = False, **envelope: Any
+                       debug: bool = False, frames: int = 1, **envelope: Any
                        ) -> list[tuple[CameraIdentification, dict[str, Any]]]:
         """Identifications plus the raw eq. 3.3 values (σ before calibration, levels);
-        ``debug`` adds each detection's feature window (offset-regressor training)."""
+        ``debug`` adds each detection's feature window (offset-regressor training);
+        ``frames``: how many still frames the image averages (burst.py; it selects the
+        σ scale of a dark burst)."""
         if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim not in (2, 3):
             raise InputError("image: expected an HxW or HxWx3 uint8 array")
         gray = to_gray(image_bgr)
         if self.gate is not None:
             cls = self.gate(gray)
             if cls in self.specialists:  # the frame class's own filter, on the same grey
-                out = self.specialists[cls]._identify_gray(gray, image_id, debug, envelope)
+                out = self.specialists[cls]._identify_gray(gray, image_id, debug, envelope,
+                                                           frames)
                 for _, dbg in out:
                     dbg["filter"] = cls
                 return out
-        return self._identify_gray(gray, image_id, debug, envelope)
+        return self._identify_gray(gray, image_id, debug, envelope, frames)
 
     def _identify_gray(self, gray: np.ndarray, image_id: str | None, debug: bool,
-                       envelope: dict[str, Any]
+                       envelope: dict[str, Any], frames: int = 1
                        ) -> list[tuple[CameraIdentification, dict[str, Any]]]:
         """identify_debug on the frame's grey image with this identifier's own filter."""
         v_off = 0
@@ -371,7 +386,7 @@ class CameraIdentifier:
         dets = dets[: self.config.max_detections]
         out = []
         corr = self.correction
-        a_u, a_v = self.cov_scale_for(low)
+        a_u, a_v = self.cov_scale_for(low, frames)
         floor = self.cov_floor
         reg = self.offset_regressor
         for det in dets:
@@ -396,7 +411,7 @@ class CameraIdentifier:
                 image_id=image_id, **envelope,
             )
             dbg = {"raw_peak": raw_peak, "std": std, "levels": n_lev, "scale": det.scale,
-                   "offset_px": du, "filter": "main", "low_light": low}
+                   "offset_px": du, "filter": "main", "low_light": low, "frames": frames}
             if debug:
                 dbg["window"] = win
             out.append((ident, dbg))

@@ -1,4 +1,9 @@
-"""`forksight serve camera`: images → CameraIdentifier.identify → …/ident/camera."""
+"""`forksight serve camera`: images → CameraIdentifier.identify → …/ident/camera.
+
+Keeps the frames taken while the vehicle stands still (odometry, like the laser service's
+scan window): a dark frame is identified on the mean of the last ``burst_frames`` of them
+(services/camera/burst.py), every other frame alone.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +17,7 @@ from forksight.bus import codec
 from forksight.bus.common import need, put_model, with_agv
 from forksight.bus.qos import Inbox, reliable_publisher, subscribe
 from forksight.bus.runner import Service
-from forksight.messages import Timestamp
+from forksight.messages import Odometry, Timestamp
 
 log = logging.getLogger("forksight.camera")
 
@@ -33,16 +38,26 @@ def run(cfg: dict[str, Any]) -> None:
     # the detector settings the model was calibrated with (denoising, backlight filter …)
     _, det = load_yaml(cfg["camera"].get("yaml") or default_yaml)
     ident = cls.load(cfg["camera"].get("model"), det)
+    burst = need("services.camera.burst", "identify_window")
+    window = need("services.camera.burst", "FrameWindow")(
+        det.burst_frames, float(cfg["camera"].get("window_s", 1.6)))
     with Service("camera", cfg) as svc:
         k = svc.keys
-        inbox = Inbox(size=1, ring=True)
+        # a burst needs every frame of the window, not only the newest
+        inbox = Inbox(size=max(1, det.burst_frames), ring=True)
+        odom_in = Inbox(size=1, ring=True)
         svc.keep(subscribe(svc.session, k.image, inbox))
+        svc.keep(subscribe(svc.session, k.odom, odom_in))
         pub = svc.keep(reliable_publisher(svc.session, k.ident_camera))
+        moving = False
         while not svc.stop.is_set():
+            o = odom_in.drain()
+            if o:
+                moving = codec.decode_model(o[-1].payload, Odometry).moving
             m = inbox.get(timeout=0.2)
             if m is None:
                 continue
-            error, items = None, []
+            error, items, n = None, [], 1
             try:
                 meta = codec.decode_image(m.attachment or b"")
             except Exception as exc:  # noqa: BLE001
@@ -50,10 +65,12 @@ def run(cfg: dict[str, Any]) -> None:
                 continue
             try:
                 img = decode_bgr(meta, m.payload)
-                items = ident.identify(
-                    img, image_id=meta.id, agv=cfg["agv"], timestamp=meta.timestamp
-                )
-                items = with_agv(items, cfg["agv"])
+                frames = window.push(meta.timestamp.ns, img, moving)
+                out, _, n = burst(ident, frames, image_id=meta.id, agv=cfg["agv"],
+                                  timestamp=meta.timestamp)
+                items = with_agv([d for d, _ in out], cfg["agv"])
+                if n > 1:
+                    log.debug("image %s: dark, identified on a %d-frame burst", meta.id, n)
             except Exception as exc:  # noqa: BLE001
                 error = f"{type(exc).__name__}: {exc}"
                 log.warning("identify failed: %s", error)
@@ -66,5 +83,6 @@ def run(cfg: dict[str, Any]) -> None:
                     image_id=meta.id,
                     items=items,
                     error=error,
+                    frames=n,
                 ),
             )

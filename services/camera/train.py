@@ -219,6 +219,37 @@ def envelope_renderer(distance: tuple[float, float] = (1.5, 4.0),
     return render
 
 
+WindowRenderer = Callable[[int], list[np.ndarray]]
+
+
+def dark_window_renderer(burst: int, cache_dir: str | None = None,
+                         distance: tuple[float, float] = (1.5, 4.0),
+                         yaw_deg: tuple[float, float] = (-15.0, 15.0)) -> WindowRenderer:
+    """The camera service's frame window (grey, oldest → newest; ``evaluate.render_window``)
+    of a clutter scene drawn all low-light: ``burst`` still frames when drawn without motion
+    blur, else the single frame. The newest frame is the single-frame render, so one window
+    gives both what a moving and what a standing vehicle's camera would be shown. Cached as
+    ``{seed}.npy`` under ``cache_dir``."""
+    from pathlib import Path
+
+    root = Path(cache_dir) if cache_dir else None
+
+    def render(seed: int) -> list[np.ndarray]:
+        from services.camera.evaluate import render_window
+
+        f = root / f"{seed}.npy" if root is not None else None
+        if f is not None and f.is_file():
+            return list(np.load(f))
+        window, _, _ = render_window(seed, True, distance, yaw_deg, (1.0, 0.0), burst)
+        frames = np.stack([to_gray(w).astype(np.uint8) for w in window])
+        if f is not None:
+            f.parent.mkdir(parents=True, exist_ok=True)
+            np.save(f, frames)
+        return list(frames)
+
+    return render
+
+
 def cached(renderer: Renderer, cache_dir: str | None) -> Renderer:
     """Wrap a renderer with an on-disk cache keyed by (seed, no_pallets): re-training with
     other SVM settings then skips rendering. The rng is only drawn by the renderer, so a
@@ -736,7 +767,9 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
               log: Callable[[str], None] = lambda s: None,
               base: dict[str, Any] | None = None,
               offset_renderer: Renderer | None = None,
-              low_light_renderer: Renderer | None = None) -> dict[str, Any]:
+              low_light_renderer: Renderer | None = None,
+              dark_windows: WindowRenderer | None = None,
+              burst: int = 1) -> dict[str, Any]:
     """Fit, on control images (seeds never used for the filter nor for evaluation), the
     detection threshold, the eq. 5.10 correction and the σ scale of the eq. 3.3 covariance,
     then run the calibrated detector on the control pallet images and count exactly like
@@ -800,17 +833,51 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
     # few to see it: the low-light threshold comes from dark clutter frames of their own
     # (``low_light_renderer``: the control scenes drawn all low-light), best accepted
     # score + margin, never below ``thr`` and without the recall cap.
+    # ``dark_windows`` (with ``burst`` > 1): the same scenes as the standing camera's windows
+    # (burst.py); the threshold then covers both inputs a dark frame can reach the filter
+    # as — alone (a moving vehicle) and averaged (a standing one), whose clutter can score
+    # higher for the lower noise.
     thr_low = None
-    if low_light_renderer is not None:
-        dark = [low_light_renderer(CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + i, True,
-                                   np.random.default_rng([cfg.seed, 5, i]))
-                for i in range(cfg.n_control_neg_images)]
-        dark = [s for s in dark if probe.low_light(s.gray)]
-        dark_max = max((d.score for s in dark for d in probe.identify(s.gray) if d.accepted),
-                       default=-1.0)
+    dark_info: dict[str, Any] = {}
+    if dark_windows is not None or low_light_renderer is not None:
+        seeds = [CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + i
+                 for i in range(cfg.n_control_neg_images)]
+        single_max = burst_max = -1.0
+        n_dark = n_avg = 0
+        if dark_windows is not None:
+            from services.camera.burst import burst_input
+
+            bprobe = CameraIdentifier(probe.filt, DetectorConfig(**{
+                **probe.config.to_dict(), "burst_frames": max(1, int(burst))}))
+            for k, seed in enumerate(seeds):
+                window = dark_windows(seed)
+                if not probe.low_light(window[-1]):
+                    continue
+                n_dark += 1
+                single_max = max([single_max] + [d.score for d in probe.identify(window[-1])
+                                                 if d.accepted])
+                x, n = burst_input(bprobe, window)
+                if n > 1:
+                    n_avg += 1
+                    burst_max = max([burst_max] + [d.score for d in
+                                                   probe.identify(x, frames=n) if d.accepted])
+                if (k + 1) % 500 == 0:
+                    log(f"dark clutter {k + 1}/{len(seeds)}: best single {single_max:.3f}, "
+                        f"best burst {burst_max:.3f}")
+        else:
+            dark = [low_light_renderer(seed, True, np.random.default_rng([cfg.seed, 5, i]))
+                    for i, seed in enumerate(seeds)]
+            dark = [s for s in dark if probe.low_light(s.gray)]
+            n_dark = len(dark)
+            single_max = max((d.score for s in dark for d in probe.identify(s.gray)
+                              if d.accepted), default=-1.0)
+        dark_max = max(single_max, burst_max)
         thr_low = float(max(thr, dark_max + cfg.thr_margin))
-        log(f"low-light threshold {thr_low:.3f}: best accepted score {dark_max:.3f} on "
-            f"{len(dark)} dark clutter frames")
+        dark_info = {"dark_clutter_frames": n_dark, "dark_clutter_bursts": n_avg,
+                     "dark_clutter_max_single": single_max,
+                     "dark_clutter_max_burst": burst_max if n_avg else None}
+        log(f"low-light threshold {thr_low:.3f}: best accepted score {single_max:.3f} on "
+            f"{n_dark} dark clutter frames, {burst_max:.3f} on {n_avg} of them averaged")
     final = ident(thr)
     # Splits of the control pallet images: A (even index) fits the positional corrections
     # (offset regressor with the training images, eq. 5.10), B (odd) fits the σ scale, so
@@ -903,7 +970,7 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
         "images": len(pos), "clutter_images": len(neg), "faces_visible": n_faces,
         **stats,
         "false_accepted_clutter_images": int(fp_neg),
-        "score_q02": q, "clutter_max_accepted_score_probe": float(neg_max),
+        "score_q02": q, "clutter_max_accepted_score_probe": float(neg_max), **dark_info,
         "calibration_fit_rows": {"positional_A": len(rows), "cov_scale_B": len(rows_b)},
         "scenario_seeds": [CONTROL_SEED_BASE + cfg.seed * 10_000,
                            CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + len(neg) - 1],
@@ -1080,3 +1147,63 @@ def training_report(meta: dict[str, Any]) -> str:
             "the rest from the control pallet images), each also mirrored"))
     lines.append("")
     return "\n".join(lines)
+
+
+def calibrate_burst(idf: Any, cfg: TrainConfig, burst: int, n_images: int,
+                    log: Callable[[str], None] = lambda s: None,
+                    cache_dir: str | None = None) -> dict[str, Any]:
+    """σ scale of a dark burst (burst.py: the mean of ``burst`` still frames), fitted like
+    ``calibrate``'s per-class σ scale — per axis a² = mean((e² − floor²)/σ²) of the
+    corrected peak error — on the calibration pallet scenes (``calibrate``'s seeds, never
+    control or evaluation ones) drawn all low-light, of which the camera service averages
+    the windows drawn without motion blur. ``idf``: the deployed identifier; only its dark
+    bursts' σ scale is fitted (threshold, corrections and the single-frame σ stay).
+    Returns the model metadata to add."""
+    import pickle
+    from pathlib import Path
+
+    from services.camera.burst import identify_window
+    from services.camera.evaluate import EvalConfig, render_window, score_image
+
+    ecfg = EvalConfig()
+    root = Path(cache_dir) / f"control_burst{burst}_low_light" if cache_dir else None
+    floor = float(idf.cov_floor)
+    e2, s2, seeds = [], [], []
+    images = 0
+    for i in range(n_images):
+        seed = CONTROL_SEED_BASE + cfg.seed * 10_000 + i
+        f = root / f"{seed}.pkl" if root is not None else None
+        if f is not None and f.is_file():
+            window, truths, cond = pickle.loads(f.read_bytes())
+        else:
+            window, truths, cond = render_window(seed, False, ecfg.distance, ecfg.yaw_deg,
+                                                 (1.0, 0.0), burst)
+            window = [to_gray(w).astype(np.uint8) for w in window]
+            if f is not None:
+                f.parent.mkdir(parents=True, exist_ok=True)
+                f.write_bytes(pickle.dumps((window, truths, cond)))
+        out, _, n = identify_window(idf, window)
+        if n < 2:
+            continue
+        images += 1
+        seeds.append(seed)
+        std = {d.id: dbg["std"] for d, dbg in out}
+        faces, _ = score_image([d for d, _ in out], truths, ecfg)
+        for fr in faces:
+            if fr.match is not None:
+                e2.append(np.square(fr.error))
+                s2.append(np.square(np.maximum(std[fr.match.id], 1e-6)))
+        if (i + 1) % 50 == 0:
+            log(f"burst calibration: {i + 1}/{n_images} scenes, {images} averaged, "
+                f"{len(e2)} matched faces")
+    if len(e2) < 10:
+        raise ValueError(f"burst calibration: only {len(e2)} matched faces in {images} "
+                         "averaged windows; need ≥ 10")
+    a = np.sqrt(np.maximum(np.mean((np.array(e2) - floor**2) / np.array(s2), axis=0), 1e-6))
+    log(f"burst σ scale {a[0]:.3f} / {a[1]:.3f} from {len(e2)} faces in {images} windows "
+        f"(single dark frames: {idf.cov_scale_for(True)})")
+    return {"cov_scale_low_light_burst": [float(a[0]), float(a[1])],
+            "burst_calibration": {"frames": burst, "scenes": n_images,
+                                  "averaged_windows": images, "faces": len(e2),
+                                  "seeds": [seeds[0], seeds[-1]] if seeds else None,
+                                  "shares": [1.0, 0.0]}}

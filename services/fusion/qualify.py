@@ -32,7 +32,12 @@ import numpy as np
 from calibration.file import Calibration, default_calibration, load_calibration
 from forksight.formats import CameraIntrinsics
 from forksight.geometry import Pose2, wrap_angle
-from forksight.messages import CameraIdentification, FusedIdentification, LaserIdentification
+from forksight.messages import (
+    CameraIdentification,
+    FusedIdentification,
+    LaserIdentification,
+    is_moving,
+)
 from forksight.uncertainty import nees_consistent
 from services.fusion.fuse import (
     FusionConfig,
@@ -54,9 +59,9 @@ DEPLOYED_CALIBRATION = DEPLOY_YAML.parent / "calibration" / "agv0.yaml"
 # calibration covariance the campaign believes.
 MOUNT_SIGMA = np.array([0.004, 0.004, 0.004, *np.deg2rad([0.2, 0.2, 0.2])])
 # services/laser/service.py: the vehicle counts as moving when |v| or |ω| of the odometry
-# exceeds this; then it identifies from the newest scan alone (merging scans swept while
-# moving would smear the shape), otherwise from the last `laser.scans` scans (thesis §3.3)
-MOVING_EPS = 0.01
+# exceeds messages.MOVING_EPS (messages.is_moving); then it identifies from the newest scan
+# alone (merging scans swept while moving would smear the shape), otherwise from the last
+# `laser.scans` scans (thesis §3.3)
 MOTION_STATES = ("stationary", "moving")
 
 
@@ -68,11 +73,6 @@ def deployed_stationary_scans(path: Path = DEPLOY_YAML) -> int:
     if not path.is_file():
         return 3  # = deploy/agv.yaml of Dec 13 2026
     return max(1, int(load_config(path)["laser"]["scans"]))
-
-
-def is_moving(v: float, omega: float) -> bool:
-    """The laser service's motion test (on the odometry twist)."""
-    return abs(v) > MOVING_EPS or abs(omega) > MOVING_EPS
 
 
 def deployed_n_scans(v: float, omega: float, stationary_scans: int) -> int:

@@ -44,7 +44,7 @@ def run(cfg: dict[str, Any]) -> None:
             o = odom_in.drain()
             if o:
                 odo = codec.decode_model(o[-1].payload, Odometry)
-                moving = abs(odo.v) > 0.01 or abs(odo.omega) > 0.01
+                moving = odo.moving
             m = scans_in.get(timeout=0.2)
             if m is None:
                 continue

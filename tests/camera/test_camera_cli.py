@@ -54,3 +54,13 @@ def test_eval_refuses_training_seeds(capsys):
     code, _, err = run(["eval", "camera", "--seed", "150000", "--positives", "1",
                         "--negatives", "0"], capsys)
     assert code == 2 and "500000" in err
+
+
+def test_burst_options_bad_input_exit_2(tmp_path, capsys):
+    code, _, err = run(["eval", "camera", "--seed", "1000000", "--burst", "0"], capsys)
+    assert code == 2 and "--burst" in err
+    code, _, err = run(["train", "camera-burst", str(tmp_path / "none.npz")], capsys)
+    assert code == 2 and "none.npz" in err
+    code, _, err = run(["train", "camera-burst", str(tmp_path / "none.npz"), "--burst", "1"],
+                       capsys)
+    assert code == 2 and "--burst" in err

@@ -241,11 +241,61 @@ def test_camera_service_process_starts_or_says_why(fleet):
     p = fleet.start_service(AGV, "camera")
     if Path(DetectorConfig().model).is_file():
         wait_for(lambda: "camera" in alive(fleet.url).get(AGV, {}), 30, "camera service")
-        p.stop()
+        try:
+            _dark_frames_are_averaged_while_standing(fleet)
+        finally:
+            p.stop()
     else:
         assert p.popen.wait(60) in (2, 3)  # bad input (missing file) / missing algorithm
         log = Path(p.log).read_text()
         assert "camera model" in log and "Traceback" not in log
+
+
+def _dark_frames_are_averaged_while_standing(fleet) -> None:
+    """The vehicle stands (sim-agv without a mission): the camera service identifies the
+    k-th dark frame of a still window on a k-frame burst (camera.yaml burst_frames: 3), a
+    bright frame alone (services/camera/burst.py)."""
+    import numpy as np
+
+    from forksight.bus import codec
+    from forksight.bus.keys import Keys
+    from forksight.bus.qos import Inbox, sensor_publisher, subscribe
+    from forksight.bus.session import open_session
+    from forksight.messages import CameraImage, Timestamp
+
+    keys = Keys(CONFIG["site"], AGV)
+    ses = open_session({"zenoh": {"mode": "client", "connect": [fleet.endpoint], "listen": []}})
+    try:
+        inbox = Inbox(size=16, ring=True)
+        sub = subscribe(ses, keys.ident_camera, inbox)
+        pub = sensor_publisher(ses, keys.image)
+        time.sleep(1.0)  # routes declared
+        rng = np.random.default_rng(5)
+        t0 = time.time_ns()
+        got = []
+        for i, level in enumerate((18, 18, 18, 18, 120)):
+            img = np.clip(rng.normal(level, 8.0, (768, 1024, 3)), 0, 255).astype(np.uint8)
+            meta = CameraImage(agv=AGV, timestamp=Timestamp.from_ns(t0 + i * 300_000_000),
+                               width=1024, height=768, format="raw_bgr8",
+                               publish_time=Timestamp.now())
+            data, enc, att = codec.encode_image(meta, img.tobytes())
+            pub.put(data, encoding=enc, attachment=att)
+
+            def batch(image_id=meta.id):
+                for m in inbox.drain():
+                    b = codec.decode_model(m.payload, codec.CameraIdentBatch)
+                    if b.image_id == image_id:
+                        return b
+                return None
+
+            b = wait_for(batch, 30, f"camera batch of frame {i}")
+            assert b.error is None, b.error
+            got.append(b.frames)
+        assert got == [1, 2, 3, 3, 1]
+        sub.undeclare()
+        pub.undeclare()
+    finally:
+        ses.close()
 
 
 def test_compose_services_are_the_processes_tested():
