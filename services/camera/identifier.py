@@ -181,10 +181,14 @@ class CameraIdentifier:
         t = self.config.threshold
         return float(t if t is not None else self.filt.meta.get("threshold", 0.0))
 
-    def threshold_for(self, low_light: bool) -> float:
+    def threshold_for(self, low_light: bool, frames: int = 1) -> float:
         """Detection threshold of a frame: denoised low-light frames have their own fitted
-        one when the model carries it (dark clutter scores higher, train.calibrate)."""
-        t = self.filt.meta.get("threshold_low_light")
+        one when the model carries it (dark clutter scores higher, train.calibrate), and a
+        dark burst (burst.py) its own again (averaged clutter scores higher still)."""
+        meta = self.filt.meta
+        t = meta.get("threshold_low_light")
+        if low_light and frames > 1 and meta.get("threshold_low_light_burst") is not None:
+            t = meta["threshold_low_light_burst"]
         if low_light and t is not None and self.config.threshold is None:
             return float(t)
         return self.threshold
@@ -381,7 +385,7 @@ class CameraIdentifier:
         # Denoising decided on the whole frame, computed on the ROI rows only (same values).
         gray = preprocess(gray, self.config, gamma=self.hog_setting("hog_gamma"), rows=rows)
         scales, planes, maps = self.score_pyramid_planes(gray)
-        dets = nms(self.raw_detections(scales, maps, self.threshold_for(low)),
+        dets = nms(self.raw_detections(scales, maps, self.threshold_for(low, frames)),
                    self.config.nms_overlap)
         dets = dets[: self.config.max_detections]
         out = []

@@ -837,7 +837,7 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
     # (burst.py); the threshold then covers both inputs a dark frame can reach the filter
     # as — alone (a moving vehicle) and averaged (a standing one), whose clutter can score
     # higher for the lower noise.
-    thr_low = None
+    thr_low = thr_low_burst = None
     dark_info: dict[str, Any] = {}
     if dark_windows is not None or low_light_renderer is not None:
         seeds = [CONTROL_SEED_BASE + cfg.seed * 10_000 + 5_000 + i
@@ -871,13 +871,16 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
             n_dark = len(dark)
             single_max = max((d.score for s in dark for d in probe.identify(s.gray)
                               if d.accepted), default=-1.0)
-        dark_max = max(single_max, burst_max)
-        thr_low = float(max(thr, dark_max + cfg.thr_margin))
+        # each input its own threshold, as each frame class has its own σ scale
+        thr_low = float(max(thr, single_max + cfg.thr_margin))
+        if n_avg:
+            thr_low_burst = float(max(thr, burst_max + cfg.thr_margin))
         dark_info = {"dark_clutter_frames": n_dark, "dark_clutter_bursts": n_avg,
                      "dark_clutter_max_single": single_max,
                      "dark_clutter_max_burst": burst_max if n_avg else None}
         log(f"low-light threshold {thr_low:.3f}: best accepted score {single_max:.3f} on "
-            f"{n_dark} dark clutter frames, {burst_max:.3f} on {n_avg} of them averaged")
+            f"{n_dark} dark clutter frames; on {n_avg} of them averaged {burst_max:.3f}, "
+            f"burst threshold {thr_low_burst if n_avg else float('nan'):.3f}")
     final = ident(thr)
     # Splits of the control pallet images: A (even index) fits the positional corrections
     # (offset regressor with the training images, eq. 5.10), B (odd) fits the σ scale, so
@@ -958,6 +961,7 @@ def calibrate(filt: RootFilter, renderer: Renderer, cfg: TrainConfig,
         **({"cov_scale_low_light": [float(a_low[0]), float(a_low[1])]}
            if a_low is not None and False in classes else {}),
         **({"threshold_low_light": thr_low} if thr_low is not None else {}),
+        **({"threshold_low_light_burst": thr_low_burst} if thr_low_burst is not None else {}),
         "cov_floor_px": floor,
         **({"offset_regressor": {**reg.to_dict(), "windows": n_reg, "from_training_images":
                                  n_reg_train}} if reg is not None else {}),

@@ -139,6 +139,9 @@ def test_deployed_pipeline_bursts_dark_frames_with_their_own_sigma_scale(dark_bu
     assert idf.cov_scale_for(True, 3) == burst
     assert idf.cov_scale_for(True, 1) == tuple(meta["cov_scale_low_light"])
     assert idf.cov_scale_for(False, 3) == idf.cov_scale
+    # averaged dark clutter scores higher than single dark frames (train.calibrate)
+    assert idf.threshold_for(True, 3) == meta["threshold_low_light_burst"]
+    assert meta["threshold_low_light_burst"] > meta["threshold_low_light"] >= idf.threshold
     frames, _ = dark_burst
     out, x, n = identify_window(idf, list(frames[:3]))
     assert n == 3
@@ -151,3 +154,20 @@ def test_deployed_pipeline_bursts_dark_frames_with_their_own_sigma_scale(dark_bu
         floor = idf.cov_floor ** 2
         assert d.covariance[0][0] == pytest.approx((burst[0] * g["std"][0]) ** 2 + floor)
         assert d1.covariance[0][0] != pytest.approx(d.covariance[0][0])
+
+
+def test_dark_bursts_take_their_own_threshold_when_the_model_has_one():
+    from dataclasses import replace
+
+    base = CameraIdentifier.load(None, DetectorConfig(low_light_mean=36.0, low_light_blur=3.0))
+    meta = {k: v for k, v in base.filt.meta.items() if k != "threshold_low_light_burst"}
+    plain = CameraIdentifier(replace(base.filt, meta={**meta, "threshold_low_light": 0.5}),
+                             base.config)
+    assert plain.threshold_for(True, 3) == plain.threshold_for(True, 1) == 0.5
+    both = CameraIdentifier(replace(base.filt, meta={
+        **meta, "threshold_low_light": 0.5, "threshold_low_light_burst": 0.9}), base.config)
+    assert both.threshold_for(True, 1) == 0.5
+    assert both.threshold_for(True, 3) == 0.9
+    assert both.threshold_for(False, 3) == both.threshold
+    fixed = CameraIdentifier(both.filt, DetectorConfig(threshold=0.3))
+    assert fixed.threshold_for(True, 3) == 0.3  # an explicit threshold wins
