@@ -55,10 +55,13 @@ def burst_input(idf: Any, window: Sequence[np.ndarray]) -> tuple[np.ndarray, int
     frames = [f for f in window[-n:] if f.shape == newest.shape] if n > 1 else [newest]
     if len(frames) < 2:
         return newest, 1
-    grays = [to_gray(f) for f in frames]
-    if not all(is_dark(idf, g) for g in grays[::-1]):  # newest first: most windows stop there
-        return newest, 1
-    return average_frames(grays), len(grays)
+    grays = []
+    for f in reversed(frames):  # newest first: a bright scene stops at one grey conversion
+        g = to_gray(f)
+        if not is_dark(idf, g):
+            return newest, 1
+        grays.append(g)
+    return average_frames(grays[::-1]), len(grays)
 
 
 @dataclass
