@@ -112,6 +112,8 @@ def run(idf: CameraIdentifier, n_pos: int, n_neg: int, pos_base: int = POS_BASE,
                    "yaw_deg": round(float(np.degrees(t.yaw)), 2), "bbox": list(t.bbox),
                    "center": list(t.face_center_px), "matched": m is not None,
                    "near": [(round(d.score, 3), d.accepted, d.reason) for d in near],
+                   "verifier": [dbg[d.id]["verifier"] for d in near],
+                   "frame_class": out[0][1]["frame_class"] if out else None,
                    "good": f.good}
             if m is not None:
                 row.update({"err": f.error.tolist(), "peak": list(m.peak),
@@ -122,6 +124,7 @@ def run(idf: CameraIdentifier, n_pos: int, n_neg: int, pos_base: int = POS_BASE,
                 covs.append(np.array(m.covariance))
             rows.append(row)
     neg_scores = []
+    clutter: list[dict] = []  # every clutter candidate (root score, verifier score, class)
     fa = 0
     for i in range(n_neg):
         window, _, _ = control_window(idf, neg_base + i, True)
@@ -130,6 +133,9 @@ def run(idf: CameraIdentifier, n_pos: int, n_neg: int, pos_base: int = POS_BASE,
         averaged_neg += n_avg > 1
         fa += sum(d.accepted for d in idents)
         acc = [d.score for d in idents if d.accepted]
+        clutter += [{"seed": neg_base + i, "score": d.score, "verifier": g["verifier"],
+                     "frame_class": g["frame_class"], "accepted": d.accepted,
+                     "reason": d.reason} for d, g in out]
         neg_scores.append(max(acc, default=float("nan")))
     E = np.array(errors).reshape(-1, 2)
     C = np.array(covs).reshape(-1, 2, 2)
@@ -154,7 +160,7 @@ def run(idf: CameraIdentifier, n_pos: int, n_neg: int, pos_base: int = POS_BASE,
         "burst_frames": int(idf.config.burst_frames), "pallet_images_averaged": averaged,
         "clutter_images_averaged": averaged_neg,
     }
-    return summ, rows
+    return summ, rows, clutter
 
 
 def main() -> None:
@@ -167,6 +173,7 @@ def main() -> None:
     ap.add_argument("--pos-base", type=int, default=POS_BASE)
     ap.add_argument("--neg-base", type=int, default=NEG_BASE)
     ap.add_argument("--rows", default=None)
+    ap.add_argument("--clutter-rows", default=None, help="write every clutter candidate here")
     a = ap.parse_args()
     if not (200_000 <= a.pos_base and a.pos_base + a.pos <= 500_000
             and 200_000 <= a.neg_base and a.neg_base + a.neg <= 500_000):
@@ -177,12 +184,14 @@ def main() -> None:
         det.model = a.model
     idf = CameraIdentifier.load(None, det)
     t0 = time.perf_counter()
-    summ, rows = run(idf, a.pos, a.neg, a.pos_base, a.neg_base)
+    summ, rows, clutter = run(idf, a.pos, a.neg, a.pos_base, a.neg_base)
     summ.update({"model": det.model, "over": json.loads(a.over),
                  "seconds": round(time.perf_counter() - t0, 1)})
     print(json.dumps(summ))
     if a.rows:
         Path(a.rows).write_text(json.dumps(rows))
+    if a.clutter_rows:
+        Path(a.clutter_rows).write_text(json.dumps(clutter))
 
 
 if __name__ == "__main__":

@@ -19,6 +19,11 @@
 # burst_frames: a dark frame taken while the vehicle stands still is identified on the mean
 # of the last 3 still frames (services/camera/burst.py; noise / √3), with the σ scale the
 # model fitted for dark bursts (`forksight train camera-burst`); 1 = single frames only.
+# verifier_model: a second stage (services/camera/verifier.py, tenth round): the root filter
+# proposes candidates down to score −1.0; one that passes the thesis's shape tests is
+# accepted when a linear SVM on its root window and score-map shape reaches its frame
+# class's threshold (fitted on calibration clutter, `forksight train camera-verifier`).
+# Single dark frames keep the root threshold. null = root thresholds only.
 image_width: 1024
 image_height: 768
 camera_name: camera
@@ -73,6 +78,7 @@ pallet_detector:
   backlight_level: 250.0
   backlight_min_fraction: 0.001
   burst_frames: 3
+  verifier_model: models/pallet_verifier.npz
   low_light_model: null
   low_light_mean: 36.0
   low_light_blur: 3.0

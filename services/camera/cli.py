@@ -36,7 +36,7 @@ def load_camera_config(path: str | Path) -> tuple[Any, Any]:
     cfg = DetectorConfig.from_dict(det, f"{p}: pallet_detector")
     if det and "model" in det and not Path(cfg.model).is_absolute():
         cfg.model = str((p.parent / cfg.model).resolve())
-    for k in ("backlight_model", "low_light_model"):  # relative to the YAML, like model
+    for k in ("backlight_model", "low_light_model", "verifier_model"):  # relative to the YAML
         v = getattr(cfg, k)
         if v is not None and not Path(v).is_absolute():
             setattr(cfg, k, str((p.parent / v).resolve()))
@@ -340,8 +340,148 @@ def train_camera_burst(
     sys.stdout.write(json.dumps(add, indent=2) + "\n")
 
 
+def train_camera_verifier(
+    out: Path = typer.Option(Path("services/camera/models/pallet_verifier.npz"), "--out",
+                             help="Verifier file to write."),
+    camera: Path = typer.Option(DEFAULT_CAMERA_YAML, "--camera",
+                                help="Camera YAML (its detector: filters, gate, bursts)."),
+    pos: int = typer.Option(2000, "--pos", help="Training pallet scenes."),
+    neg: int = typer.Option(4000, "--neg", help="Training clutter scenes."),
+    dark_pos: int = typer.Option(600, "--dark-pos", help="Training pallet scenes drawn all "
+                                 "low-light (dark frames' own hard candidates)."),
+    dark_neg: int = typer.Option(2000, "--dark-neg", help="Training clutter scenes, all dark."),
+    backlit_pos: int = typer.Option(400, "--backlit-pos", help="… pallet scenes, all backlit."),
+    backlit_neg: int = typer.Option(1000, "--backlit-neg", help="… clutter scenes, all backlit."),
+    proposal: float = typer.Option(-1.0, "--proposal", help="Root-score proposal threshold."),
+    C: float = typer.Option(0.03, "--C", help="Linear SVM C."),
+    pos_weight: float = typer.Option(2.0, "--pos-weight", help="Class weight of faces."),
+    margin: float = typer.Option(0.15, "--margin", help="Threshold margin over the best "
+                                 "calibration clutter candidate of each frame class."),
+    cal_env: int = typer.Option(3000, "--cal-env", help="Calibration clutter scenes "
+                                "(evaluation mix of light)."),
+    cal_dark: int = typer.Option(1000, "--cal-dark", help="… drawn all low-light."),
+    cal_burst: int = typer.Option(3000, "--cal-burst", help="… as dark still windows."),
+    cal_backlight: int = typer.Option(1000, "--cal-backlight", help="… drawn all backlit."),
+    cache: Path | None = typer.Option(None, "--cache", help="Calibration scene cache "
+                                      "(the one `forksight train camera --cache` filled)."),
+    workers: int = typer.Option(2, "--workers", help="Processes rendering and detecting."),
+    decides_opt: str = typer.Option(
+        "normal,low_light_burst,backlight", "--decides", help="Frame classes the verifier "
+        "decides (the others keep the root threshold): single dark frames stay with the root "
+        "filter, which found more of them on the held-out training scenes and on control."),
+    groups: str = typer.Option("pooled", "--groups", help="pooled: one SVM for every frame "
+                               "class; light: one each for lit, dark and backlit frames."),
+    candidates: Path | None = typer.Option(None, "--candidates", help="Keep the collected "
+                                           "candidates here (a re-fit with other --C / "
+                                           "--margin then takes seconds)."),
+) -> None:
+    """Train the second-stage candidate verifier (services/camera/verifier.py) on the
+    deployed detector's own candidates and fit its per-frame-class thresholds."""
+    import time
+
+    from rich.console import Console
+
+    from services.camera import verifier_fit as VF
+    from services.camera.identifier import CameraIdentifier
+    from services.camera.verifier import GROUPINGS, Verifier
+
+    if groups not in GROUPINGS:
+        raise InputError(f"--groups: one of {', '.join(GROUPINGS)}, got {groups!r}")
+    grouping = GROUPINGS[groups]
+    from services.camera.verifier import FRAME_CLASSES
+
+    decides = tuple(c.strip() for c in decides_opt.split(",") if c.strip())
+    if not decides or set(decides) - set(FRAME_CLASSES):
+        raise InputError(f"--decides: frame classes from {', '.join(FRAME_CLASSES)}")
+    if pos < 10 or neg < 10 or workers < 1 or C <= 0 or pos_weight <= 0 or margin < 0:
+        raise InputError("--pos/--neg ≥ 10, --workers ≥ 1, --C/--pos-weight > 0, --margin ≥ 0")
+    if min(cal_env, cal_dark, cal_burst, cal_backlight, dark_pos, dark_neg, backlit_pos,
+           backlit_neg) < 0:
+        raise InputError("--cal-*: scene counts ≥ 0")
+    if not out.parent.is_dir():
+        raise InputError(f"--out: no such directory {out.parent}")
+    con = Console(stderr=True)
+    _, det = load_camera_config(camera)
+    det.roi, det.verifier_model = None, None
+    idf = CameraIdentifier.load(None, det)  # fails early on a bad model path
+    dim = idf.filt.shape[0] * idf.filt.shape[1] * 31 + 9
+    d = det.to_dict()
+    burst = max(2, int(det.burst_frames))
+    import hashlib
+
+    key = hashlib.sha1(json.dumps([d, proposal, burst], sort_keys=True).encode()).hexdigest()[:8]
+    store = str(candidates) if candidates is not None else None
+    kw = {"cache": str(cache) if cache is not None else None, "burst": burst,
+          "workers": workers, "log": con.print, "dim": dim}
+    t0 = time.perf_counter()
+    con.print(f"calibration clutter: {cal_env} + {cal_dark} dark + {cal_burst} dark windows "
+              f"+ {cal_backlight} backlit scenes (seeds {VF.CALIBRATION_CLUTTER_BASE}+)")
+    cal = VF.collect_cached(d, f"cal_{cal_env}_{cal_dark}_{cal_burst}_{cal_backlight}_{key}",
+                            VF.calibration_jobs(cal_env, cal_dark, cal_burst, cal_backlight),
+                            proposal, store, **kw)
+    t1 = time.perf_counter()
+    parts = []
+    for kind, n_p, n_n in (("train_low_light", dark_pos, dark_neg),
+                           ("train_backlight", backlit_pos, backlit_neg),
+                           ("train", pos, neg)):
+        if n_p + n_n == 0:
+            continue
+        con.print(f"[bold]verifier[/]: candidates on {n_p} + {n_n} {kind} scenes (seeds "
+                  f"{VF.TRAIN_BASES[kind]}+), proposal {proposal}, {workers} workers")
+        parts.append(VF.collect_cached(d, f"{kind}_{n_p}_{n_n}_{key}",
+                                       VF.train_jobs(n_p, n_n, kind), proposal, store, **kw))
+    train = VF.concat(*parts)
+    t2 = time.perf_counter()
+    try:
+        # held-out check: fit on the even training scenes, report on the odd ones
+        seeds = train.column("seed")
+        even = VF.Candidates(train.X[seeds % 2 == 0],
+                             [r for r in train.rows if r["seed"] % 2 == 0])
+        odd = VF.Candidates(train.X[seeds % 2 == 1],
+                            [r for r in train.rows if r["seed"] % 2 == 1])
+        W, B = VF.fit(even, C, pos_weight, grouping)
+        thr_e, _ = VF.calibrate(W, B, cal, margin, grouping)
+        held = VF.recall_at(odd, VF.scores(W, B, odd, grouping), thr_e)
+        bl = idf.specialists.get("backlight")
+        root_thr = {"normal": idf.threshold_for(False), "low_light": idf.threshold_for(True),
+                    "low_light_burst": idf.threshold_for(True, burst),
+                    "backlight": bl.threshold if bl is not None else idf.threshold}
+        # the same odd scenes with the root thresholds alone (no verifier), for comparison
+        held_root = VF.recall_at(odd, odd.column("score"), root_thr)
+        W, B = VF.fit(train, C, pos_weight, grouping)
+        thr, info = VF.calibrate(W, B, cal, margin, grouping)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    y = VF.candidate_labels(train.column("iou"), ~train.column("neg").astype(bool))
+    meta = {"training": {"proposal": proposal,
+                         "scenes": {"train": [pos, neg], "train_low_light": [dark_pos, dark_neg],
+                                    "train_backlight": [backlit_pos, backlit_neg]},
+                         "seed_bases": VF.TRAIN_BASES,
+                         "candidates": len(train.rows), "face_candidates": int((y == 1).sum()),
+                         "clutter_candidates": int((y == 0).sum()), "C": C,
+                         "pos_weight": pos_weight, "burst_frames": burst,
+                         "held_out_odd_scenes": held,
+                         "held_out_odd_scenes_root_thresholds": held_root,
+                         "root_thresholds": root_thr,
+                         "in_sample": VF.recall_at(train, VF.scores(W, B, train, grouping),
+                                                   thr), "groups": groups,
+                         "seconds_candidates": round(t2 - t1, 1)},
+            "calibration": {**info, "margin": margin, "scenes": {
+                "env": cal_env, "low_light": cal_dark, "burst": cal_burst,
+                "backlight": cal_backlight}, "seconds": round(t1 - t0, 1)},
+            "models": {"main": Path(det.model).name,
+                       "backlight": Path(det.backlight_model).name
+                       if det.backlight_model else None}}
+    meta["training"]["decides"] = list(decides)
+    Verifier(W, B, idf.filt.shape, proposal, thr, meta, grouping, decides).save(out)
+    con.print(f"wrote {out}: thresholds " + ", ".join(f"{k} {v:.3f}" for k, v in thr.items())
+              + f"; decides {', '.join(decides) or 'no frame class'}")
+    sys.stdout.write(json.dumps({"thresholds": thr, **meta}, indent=2) + "\n")
+
+
 def register(groups: dict[str, typer.Typer], root: typer.Typer) -> None:
     groups["identify"].command("camera")(identify_camera)
     groups["train"].command("camera")(train_camera)
     groups["train"].command("camera-burst")(train_camera_burst)
+    groups["train"].command("camera-verifier")(train_camera_verifier)
     groups["eval"].command("camera")(eval_camera)

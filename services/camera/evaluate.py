@@ -302,6 +302,10 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
         out["load_average_1min"] = float(os.getloadavg()[0])
         out["seconds_total"] = time.perf_counter() - t0
         out["model_meta"] = {k: v for k, v in idf.filt.meta.items() if k != "training"}
+        if idf.verifier is not None:  # verifier.py: the second stage and its thresholds
+            out["verifier"] = {"model": Path(str(idf.config.verifier_model)).name,
+                               "proposal": idf.verifier.proposal,
+                               "thresholds": idf.verifier.thresholds}
         out["frame_class_models"] = {  # gate.py: frame classes scored by their own model
             cls: {"model": Path(sp.config.model).name,
                   **{k: v for k, v in sp.filt.meta.items() if k != "training"}}
@@ -319,7 +323,9 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
         if any(d.accepted for d in idents):  # which frames, for the analysis
             neg.setdefault("false_accepts", []).append({
                 "seed": seed, "conditions": cond, "frame_class": frame_class(idf, img),
-                "scores": [round(d.score, 3) for d in idents if d.accepted]})
+                "scores": [round(d.score, 3) for d in idents if d.accepted],
+                "verifier_scores": [None if g["verifier"] is None else round(g["verifier"], 3)
+                                    for d, g in out if d.accepted]})
         neg["done"] += 1
         if idents:
             neg["scores"].append(max(d.score for d in idents))

@@ -32,11 +32,14 @@ from services.camera.offset import OffsetRegressor
 from services.camera.scoremap import (
     Detection,
     check_detection,
+    ellipse_extent,
     fuse_maps,
     level_submap,
     map_gaussian,
     nms,
+    overlaps_min,
 )
+from services.camera.verifier import Verifier, frame_class, shape_bounds, shape_features
 
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "pallet_hog.npz"
 
@@ -108,6 +111,14 @@ class DetectorConfig:
     # Stationary low-light burst (burst.py): a dark frame is identified on the mean of the
     # last ``burst_frames`` frames taken while the vehicle stood still (1 = off).
     burst_frames: int = 1
+    # Second-stage verifier (verifier.py; None = off): the root filter proposes candidates
+    # down to the verifier's proposal score, and a candidate that passes the shape tests is
+    # accepted only when the verifier's score reaches its frame class's threshold.
+    verifier_model: str | None = None
+    # Skip eq. 3.1–3.3 for a proposal whose best possible verifier score (over every map
+    # shape the thesis's tests let through) is below the threshold: the same decisions,
+    # without the map fusion cost of the many low proposals (False = always describe).
+    verifier_skip: bool = True
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "pallet_detector") -> DetectorConfig:
@@ -150,14 +161,28 @@ class CameraIdentifier:
     specialists: dict[str, CameraIdentifier] = field(default_factory=dict, init=False,
                                                      repr=False)
     gate: FrameGate | None = field(default=None, init=False, repr=False)
+    frame_filter: str = field(default="main", init=False)  # "backlight" for that specialist
+    verifier: Verifier | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         c = self.config
+        if c.verifier_model is not None:
+            p = Path(c.verifier_model)
+            if not p.is_file():
+                raise InputError(f"{p}: no such camera verifier file")
+            try:
+                self.verifier = Verifier.load(p)
+            except (OSError, KeyError, ValueError) as exc:
+                raise InputError(f"{p}: not a camera verifier ({exc})") from exc
+            if self.verifier.window_shape != self.filt.shape:
+                raise InputError(f"{p}: verifier window {self.verifier.window_shape} does "
+                                 f"not match the root filter {self.filt.shape}")
         for cls, path in (("backlight", c.backlight_model), ("low_light", c.low_light_model)):
             if path is not None:  # a gated filter (gate.py), same detector settings
                 cfg = DetectorConfig(**{**c.to_dict(), "model": str(path), "backlight_model": None,
                                         "low_light_model": None, **dict.fromkeys(_FITTED)})
                 self.specialists[cls] = CameraIdentifier.load(path, cfg)
+                self.specialists[cls].frame_filter = cls
         if self.specialists:
             self.gate = FrameGate(BacklightGate(c.backlight_level, c.backlight_min_fraction),
                                   c.low_light_mean)
@@ -272,9 +297,14 @@ class CameraIdentifier:
     def window(self, planes: np.ndarray, det: Detection) -> np.ndarray:
         """The detection's (fh, fw, 31) feature window (zero features outside the level,
         as the implicit padding of the scoring)."""
-        fh, fw = self.filt.shape
+        return self._window(planes, det.cell, self.filt.shape)
+
+    @staticmethod
+    def _window(planes: np.ndarray, cell: tuple[int, int], size: tuple[int, int]
+                ) -> np.ndarray:
+        fh, fw = size
         d, h, w = planes.shape
-        y, x = det.cell
+        y, x = cell
         out = np.zeros((d, fh, fw), np.float32)
         y0, y1, x0, x1 = max(y, 0), min(y + fh, h), max(x, 0), min(x + fw, w)
         if y1 > y0 and x1 > x0:
@@ -287,6 +317,11 @@ class CameraIdentifier:
             return None
         d = self.filt.meta.get("offset_regressor")
         return OffsetRegressor.from_dict(d) if d else None
+
+    @property
+    def max_levels(self) -> int:
+        """Levels within ± fusion_octaves of a detection: the most eq. 3.2 can multiply."""
+        return int(2 * np.floor(self.config.fusion_octaves * self.config.per_octave + 1e-9)) + 1
 
     @property
     def pad(self) -> tuple[int, int]:
@@ -385,24 +420,56 @@ class CameraIdentifier:
         # Denoising decided on the whole frame, computed on the ROI rows only (same values).
         gray = preprocess(gray, self.config, gamma=self.hog_setting("hog_gamma"), rows=rows)
         scales, planes, maps = self.score_pyramid_planes(gray)
-        dets = nms(self.raw_detections(scales, maps, self.threshold_for(low, frames)),
-                   self.config.nms_overlap)
+        vcls = frame_class(self.frame_filter, low, frames)
+        ver = self.verifier
+        if ver is not None and vcls not in ver.decides:
+            ver = None  # this frame class keeps the root threshold alone
+        thr = self.threshold_for(low, frames)
+        if ver is not None and self.config.threshold is None:
+            thr = ver.proposal  # the verifier decides above its proposal score
+        dets = nms(self.raw_detections(scales, maps, thr), self.config.nms_overlap)
         dets = dets[: self.config.max_detections]
         out = []
         corr = self.correction
         a_u, a_v = self.cov_scale_for(low, frames)
         floor = self.cov_floor
         reg = self.offset_regressor
+        t_v = ver.threshold_for(vcls) if ver is not None else 0.0
+        max_std = self.config.max_ellipse / ellipse_extent((1.0, 1.0), self.config.ellipse_p)[0]
+        kept: list[tuple[float, float, float, float]] = []  # accepted boxes (verifier on)
         for det in dets:
-            peak, std, n_lev = self.describe(det, scales, maps, gray.shape[:2])
-            reason = None if n_lev else "score maps have no common support"
-            if reason is None:
-                reason = check_detection(det.bbox, peak, std, self.config.max_shift,
-                                         self.config.max_ellipse, self.config.ellipse_p)
+            win = self.window(planes[det.level], det) if (
+                reg is not None or debug or ver is not None) else None
+            bound = None
+            if ver is not None and self.config.verifier_skip:
+                lo, hi = shape_bounds(det.score, self.config.max_shift, max_std,
+                                      self.max_levels, vcls)
+                bound = ver.upper_bound(win, lo, hi, vcls)
+            if ver is not None and overlaps_min(det.bbox, kept, self.config.nms_overlap):
+                u0, v0, u1, v1 = det.bbox  # a second box on an accepted detection's object
+                peak, std, n_lev = (0.5 * (u0 + u1), 0.5 * (v0 + v1)), (u1 - u0, v1 - v0), 0
+                reason = "inside or around a higher-scoring accepted detection"
+            elif bound is not None and bound < t_v:  # rejected whatever its map: no eq. 3.3
+                u0, v0, u1, v1 = det.bbox
+                peak, std, n_lev = (0.5 * (u0 + u1), 0.5 * (v0 + v1)), (u1 - u0, v1 - v0), 0
+                reason = f"verifier score ≤ {bound:.2f} < {t_v:.2f} ({vcls})"
+            else:
+                peak, std, n_lev = self.describe(det, scales, maps, gray.shape[:2])
+                reason = None if n_lev else "score maps have no common support"
+                if reason is None:
+                    reason = check_detection(det.bbox, peak, std, self.config.max_shift,
+                                             self.config.max_ellipse, self.config.ellipse_p)
+            v_score = None
+            if ver is not None and reason is None:  # second stage (verifier.py)
+                v_score = ver.score(win, shape_features(
+                    det.score, det.bbox, peak, std, n_lev, self.max_levels, vcls), vcls)
+                if v_score < t_v:
+                    reason = f"verifier score {v_score:.2f} < {t_v:.2f} ({vcls})"
             accepted = reason is None
+            if accepted and ver is not None:
+                kept.append(det.bbox)
             bbox = (det.bbox[0], det.bbox[1] + v_off, det.bbox[2], det.bbox[3] + v_off)
             raw_peak = (peak[0], peak[1] + v_off)
-            win = self.window(planes[det.level], det) if (reg is not None or debug) else None
             du = 0.0
             if accepted and reg is not None:  # appearance (yaw) offset, see offset.py
                 du = reg.predict(win) * (bbox[2] - bbox[0])
@@ -415,7 +482,8 @@ class CameraIdentifier:
                 image_id=image_id, **envelope,
             )
             dbg = {"raw_peak": raw_peak, "std": std, "levels": n_lev, "scale": det.scale,
-                   "offset_px": du, "filter": "main", "low_light": low, "frames": frames}
+                   "offset_px": du, "filter": "main", "low_light": low, "frames": frames,
+                   "verifier": v_score, "frame_class": vcls}
             if debug:
                 dbg["window"] = win
             out.append((ident, dbg))

@@ -136,6 +136,21 @@ def nms(dets: list[Detection], overlap: float = 0.5) -> list[Detection]:
     return [dets[i] for i in keep]
 
 
+def overlaps_min(box: tuple[float, float, float, float], boxes: list, overlap: float) -> bool:
+    """True when ``box`` and one of ``boxes`` intersect by ≥ ``overlap`` of the SMALLER of the
+    two: a box inside (or around) another one. NMS's cover rule is one-sided (a large box
+    around a smaller, better one survives it); with a low proposal score that is how a
+    second box around the same face reaches the verifier."""
+    if not boxes:
+        return False
+    k = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    iw = np.maximum(np.minimum(k[:, 2], box[2]) - np.maximum(k[:, 0], box[0]), 0.0)
+    ih = np.maximum(np.minimum(k[:, 3], box[3]) - np.maximum(k[:, 1], box[1]), 0.0)
+    a = (box[2] - box[0]) * (box[3] - box[1])
+    ak = (k[:, 2] - k[:, 0]) * (k[:, 3] - k[:, 1])
+    return bool(np.any(iw * ih >= overlap * np.minimum(a, ak)))
+
+
 def ellipse_extent(std: tuple[float, float], p: float) -> tuple[float, float]:
     """Full width/height of the p-probability ellipse of a diagonal covariance."""
     k = float(np.sqrt(chi2_k2(p, 2)))

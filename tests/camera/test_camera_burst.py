@@ -143,12 +143,17 @@ def test_deployed_pipeline_bursts_dark_frames_with_their_own_sigma_scale(dark_bu
     assert idf.threshold_for(True, 3) == meta["threshold_low_light_burst"]
     assert meta["threshold_low_light_burst"] > meta["threshold_low_light"] >= idf.threshold
     frames, _ = dark_burst
-    out, x, n = identify_window(idf, list(frames[:3]))
+    out, x, n = identify_window(idf, list(frames[:3]))  # deployed, with its verifier
     assert n == 3
-    one = idf.identify_debug(x)  # the same image, told it is a single frame
+    assert any(d.accepted for d, _ in out), "the averaged dark pallet should be found"
+    # the σ scale alone: root thresholds only (the verifier proposes lower on bursts, so
+    # with it the burst and the single frame would not have the same candidates)
+    from dataclasses import replace
+
+    root = CameraIdentifier.load(None, replace(cfg, verifier_model=None))
+    out, x, n = identify_window(root, list(frames[:3]))
+    one = root.identify_debug(x)  # the same image, told it is a single frame
     assert [d.peak for d, _ in out] == [d.peak for d, _ in one]
-    acc = [(d, g) for d, g in out if d.accepted]
-    assert acc, "the averaged dark pallet should be found"
     for (d, g), (d1, _) in zip(out, one, strict=True):
         assert g["frames"] == 3
         floor = idf.cov_floor ** 2

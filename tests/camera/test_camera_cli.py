@@ -64,3 +64,28 @@ def test_burst_options_bad_input_exit_2(tmp_path, capsys):
     code, _, err = run(["train", "camera-burst", str(tmp_path / "none.npz"), "--burst", "1"],
                        capsys)
     assert code == 2 and "--burst" in err
+
+
+def test_verifier_training_bad_input_exit_2(tmp_path, capsys):
+    code, _, err = run(["train", "camera-verifier", "--pos", "5"], capsys)
+    assert code == 2 and "--pos" in err
+    code, _, err = run(["train", "camera-verifier", "--cal-dark", "-1"], capsys)
+    assert code == 2 and "--cal-*" in err
+    code, _, err = run(["train", "camera-verifier", "--out", str(tmp_path / "no" / "v.npz")],
+                       capsys)
+    assert code == 2 and "no such directory" in err
+    import cv2
+    import numpy as np
+
+    from services.camera.cli import DEFAULT_CAMERA_YAML
+
+    bad = tmp_path / "cam.yaml"
+    models = DEFAULT_CAMERA_YAML.parent / "models"
+    text = DEFAULT_CAMERA_YAML.read_text().replace(" models/", f" {models}/")
+    text = "\n".join(ln for ln in text.splitlines() if "verifier_model" not in ln)
+    bad.write_text(text.replace("pallet_detector:\n",
+                                "pallet_detector:\n  verifier_model: missing.npz\n"))
+    img = tmp_path / "x.png"
+    cv2.imwrite(str(img), np.zeros((768, 1024, 3), np.uint8))
+    code, _, err = run(["identify", "camera", str(img), "--camera", str(bad)], capsys)
+    assert code == 2 and "missing.npz: no such camera verifier file" in err

@@ -116,6 +116,8 @@ def test_relative_level_inclusion_only_removes_levels(idf):
     import dataclasses
 
     img, _, _ = _render(EVAL_SEED_MIN + 90_000, False, (1.5, 4.0), (-15.0, 15.0))
+    # root thresholds only: with the verifier, the map shape also moves its decisions
+    idf = CameraIdentifier(idf.filt, dataclasses.replace(idf.config, verifier_model=None))
     base = idf.identify_debug(img)
     assert base
     wide = CameraIdentifier(idf.filt, dataclasses.replace(idf.config, level_relative=100.0))

@@ -34,7 +34,8 @@ GOLDEN_MODEL = Path(__file__).resolve().parent / "data" / "speed_golden_model.np
 GOLDEN_SETTINGS = {"low_light_blur": 2.0, "low_light_mean": 36.0, "per_octave": 15,
                    "fusion_octaves": 0.8, "roi": None, "image_scale": 1.0, "max_shift": 0.2,
                    "max_ellipse": 0.5, "nms_overlap": 0.5, "offset_regressor": False,
-                   "backlight_model": None, "low_light_model": None}  # one filter, as recorded
+                   "backlight_model": None, "low_light_model": None,
+                   "verifier_model": None}  # one filter, no verifier, as recorded
 
 
 @pytest.fixture(scope="module")

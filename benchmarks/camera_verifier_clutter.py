@@ -1,0 +1,96 @@
+"""False accepts of the root thresholds against the candidate verifier on clutter scenes
+that neither was fitted on: control seeds 401000+ (inside the control range 200000–499999,
+past the 1,000 clutter scenes `camera_control.py` uses), drawn like the evaluation's.
+
+    .venv/bin/python benchmarks/camera_verifier_clutter.py [--scenes 4000] [--workers 2]
+        [--candidates var/camera_verifier_clutter.npz] [--json OUT.json]
+
+The deployed detector (camera.yaml) runs once at the verifier's proposal score without the
+verifier (`verifier_fit.collect`, the training's own collection); both rules are then
+applied to the same candidates: the root rule (shape tests + the model's per-class root
+threshold) and the verifier's (shape tests + its class threshold where it decides, else
+the root threshold). Duplicate boxes are not suppressed here, so the verifier's count is an
+upper bound. ~17 min for 4,000 scenes on 2 workers; ``--candidates`` keeps them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from services.camera import verifier_fit as VF
+from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config
+from services.camera.identifier import CameraIdentifier
+
+BASE = 401_000
+
+
+def root_thresholds(idf: CameraIdentifier) -> dict[str, float]:
+    bl = idf.specialists.get("backlight")
+    return {"normal": idf.threshold_for(False), "low_light": idf.threshold_for(True),
+            "low_light_burst": idf.threshold_for(True, 3),
+            "backlight": bl.threshold if bl is not None else idf.threshold}
+
+
+def compare(c: VF.Candidates, idf: CameraIdentifier) -> dict:
+    ver = idf.verifier
+    root = root_thresholds(idf)
+    v = VF.scores(ver.weights, ver.bias, c, ver.class_groups)
+    cls, ok, sc = c.column("cls"), c.column("shape_ok").astype(bool), c.column("score")
+    seeds = c.column("seed")
+    r_acc = ok & (sc > np.array([root[k] for k in cls]))
+    v_acc = ok & np.array([v[i] >= ver.thresholds[k] if k in ver.decides else sc[i] > root[k]
+                           for i, k in enumerate(cls)], bool)
+    per = {k: {"shape_ok_candidates": int((ok & (cls == k)).sum()),
+               "root_threshold": root[k], "verifier_threshold": ver.thresholds[k],
+               "verifier_decides": k in ver.decides,
+               "best_root": float(sc[ok & (cls == k)].max(initial=-9.0)),
+               "best_verifier": float(v[ok & (cls == k)].max(initial=-9.0)),
+               "root_false_accepts": int((r_acc & (cls == k)).sum()),
+               "verifier_false_accepts": int((v_acc & (cls == k)).sum())} for k in root}
+    return {"scenes_with_candidates": len(set(seeds.tolist())), "candidates": len(c.rows),
+            "root_false_accepts": int(r_acc.sum()), "verifier_false_accepts": int(v_acc.sum()),
+            "root_false_accept_scenes": sorted({int(s) for s in seeds[r_acc]}),
+            "verifier_false_accept_scenes": sorted({int(s) for s in seeds[v_acc]}),
+            "by_class": per}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", type=int, default=4000)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--camera", default=str(DEFAULT_CAMERA_YAML))
+    ap.add_argument("--candidates", default="var/camera_verifier_clutter.npz")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    if not 1 <= a.scenes <= 99_000:
+        raise SystemExit("--scenes: 1–99000 (control seeds 401000–499999)")
+    _, det = load_camera_config(a.camera)
+    det.roi = None
+    idf = CameraIdentifier.load(None, det)
+    if idf.verifier is None:
+        raise SystemExit(f"{a.camera}: no verifier_model configured")
+    f = Path(a.candidates)
+    if f.is_file():
+        c = VF.load_candidates(str(f))
+    else:
+        d = {**det.to_dict(), "verifier_model": None}
+        jobs = [("train", BASE + i, True) for i in range(a.scenes)]  # "train": the eval mix
+        c = VF.collect(d, jobs, idf.verifier.proposal, None, max(2, det.burst_frames),
+                       a.workers, print, 0)
+        f.parent.mkdir(parents=True, exist_ok=True)
+        VF.save_candidates(c, str(f))
+    out = {"scenes": a.scenes, "seeds": [BASE, BASE + a.scenes - 1], **compare(c, idf)}
+    text = json.dumps(out, indent=2)
+    print(text)
+    if a.json:
+        Path(a.json).write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    main()
