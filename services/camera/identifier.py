@@ -297,14 +297,9 @@ class CameraIdentifier:
     def window(self, planes: np.ndarray, det: Detection) -> np.ndarray:
         """The detection's (fh, fw, 31) feature window (zero features outside the level,
         as the implicit padding of the scoring)."""
-        return self._window(planes, det.cell, self.filt.shape)
-
-    @staticmethod
-    def _window(planes: np.ndarray, cell: tuple[int, int], size: tuple[int, int]
-                ) -> np.ndarray:
-        fh, fw = size
+        fh, fw = self.filt.shape
         d, h, w = planes.shape
-        y, x = cell
+        y, x = det.cell
         out = np.zeros((d, fh, fw), np.float32)
         y0, y1, x0, x1 = max(y, 0), min(y + fh, h), max(x, 0), min(x + fw, w)
         if y1 > y0 and x1 > x0:
@@ -440,19 +435,18 @@ class CameraIdentifier:
         for det in dets:
             win = self.window(planes[det.level], det) if (
                 reg is not None or debug or ver is not None) else None
-            bound = None
-            if ver is not None and self.config.verifier_skip:
+            reason = None  # rejected before eq. 3.1–3.3 run (verifier on)
+            if ver is not None and overlaps_min(det.bbox, kept, self.config.nms_overlap):
+                reason = "inside or around a higher-scoring accepted detection"
+            elif ver is not None and self.config.verifier_skip:
                 lo, hi = shape_bounds(det.score, self.config.max_shift, max_std,
                                       self.max_levels, vcls)
                 bound = ver.upper_bound(win, lo, hi, vcls)
-            if ver is not None and overlaps_min(det.bbox, kept, self.config.nms_overlap):
-                u0, v0, u1, v1 = det.bbox  # a second box on an accepted detection's object
-                peak, std, n_lev = (0.5 * (u0 + u1), 0.5 * (v0 + v1)), (u1 - u0, v1 - v0), 0
-                reason = "inside or around a higher-scoring accepted detection"
-            elif bound is not None and bound < t_v:  # rejected whatever its map: no eq. 3.3
+                if bound < t_v:  # rejected whatever its map
+                    reason = f"verifier score ≤ {bound:.2f} < {t_v:.2f} ({vcls})"
+            if reason is not None:
                 u0, v0, u1, v1 = det.bbox
                 peak, std, n_lev = (0.5 * (u0 + u1), 0.5 * (v0 + v1)), (u1 - u0, v1 - v0), 0
-                reason = f"verifier score ≤ {bound:.2f} < {t_v:.2f} ({vcls})"
             else:
                 peak, std, n_lev = self.describe(det, scales, maps, gray.shape[:2])
                 reason = None if n_lev else "score maps have no common support"
