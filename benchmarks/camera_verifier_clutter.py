@@ -29,16 +29,9 @@ from services.camera.identifier import CameraIdentifier
 BASE = 401_000
 
 
-def root_thresholds(idf: CameraIdentifier) -> dict[str, float]:
-    bl = idf.specialists.get("backlight")
-    return {"normal": idf.threshold_for(False), "low_light": idf.threshold_for(True),
-            "low_light_burst": idf.threshold_for(True, 3),
-            "backlight": bl.threshold if bl is not None else idf.threshold}
-
-
 def compare(c: VF.Candidates, idf: CameraIdentifier) -> dict:
     ver = idf.verifier
-    root = root_thresholds(idf)
+    root = idf.root_thresholds()
     v = VF.scores(ver.weights, ver.bias, c, ver.class_groups)
     cls, ok, sc = c.column("cls"), c.column("shape_ok").astype(bool), c.column("score")
     seeds = c.column("seed")

@@ -21,16 +21,8 @@ from pathlib import Path
 
 from services.camera import verifier_fit as VF
 from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config
-from services.camera.identifier import CameraIdentifier, DetectorConfig
+from services.camera.identifier import CameraIdentifier
 from services.camera.verifier import FRAME_CLASSES
-
-
-def root_thresholds(idf: CameraIdentifier) -> dict[str, float]:
-    """The per-class root thresholds of the model without the verifier."""
-    bl = idf.specialists.get("backlight")
-    return {"normal": idf.threshold_for(False), "low_light": idf.threshold_for(True),
-            "low_light_burst": idf.threshold_for(True, 3),
-            "backlight": bl.threshold if bl is not None else float("nan")}
 
 
 def main() -> None:
@@ -46,10 +38,10 @@ def main() -> None:
     import matplotlib.pyplot as plt
 
     _, det = load_camera_config(a.camera)
-    idf = CameraIdentifier.load(None, DetectorConfig(**{**det.to_dict()}))
+    idf = CameraIdentifier.load(None, det)
     if idf.verifier is None:
         raise SystemExit(f"{a.camera}: no verifier_model configured")
-    old = root_thresholds(idf)
+    old = idf.root_thresholds()
     faces = json.loads(Path(a.rows).read_text())
     cands = VF.load_candidates(a.clutter)
     ver = idf.verifier

@@ -442,10 +442,7 @@ def train_camera_verifier(
         W, B = VF.fit(even, C, pos_weight, grouping)
         thr_e, _ = VF.calibrate(W, B, cal, margin, grouping)
         held = VF.recall_at(odd, VF.scores(W, B, odd, grouping), thr_e)
-        bl = idf.specialists.get("backlight")
-        root_thr = {"normal": idf.threshold_for(False), "low_light": idf.threshold_for(True),
-                    "low_light_burst": idf.threshold_for(True, burst),
-                    "backlight": bl.threshold if bl is not None else idf.threshold}
+        root_thr = idf.root_thresholds()
         # the same odd scenes with the root thresholds alone (no verifier), for comparison
         held_root = VF.recall_at(odd, odd.column("score"), root_thr)
         W, B = VF.fit(train, C, pos_weight, grouping)

@@ -218,6 +218,15 @@ class CameraIdentifier:
             return float(t)
         return self.threshold
 
+    def root_thresholds(self) -> dict[str, float]:
+        """The root-score threshold of every verifier frame class (verifier.FRAME_CLASSES),
+        as the model alone decides them: lit, single dark, dark burst, and backlit frames
+        (the backlight filter's own; this filter's when there is none)."""
+        bl = self.specialists.get("backlight")
+        return {"normal": self.threshold_for(False), "low_light": self.threshold_for(True),
+                "low_light_burst": self.threshold_for(True, 2),
+                "backlight": bl.threshold if bl is not None else self.threshold}
+
     @property
     def level_threshold(self) -> float:
         t = self.config.level_threshold
