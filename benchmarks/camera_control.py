@@ -145,6 +145,7 @@ def run(idf: CameraIdentifier, n_pos: int, n_neg: int, pos_base: int = POS_BASE,
         b[0] += 1
         b[1] += r["good"]
     v = nees(E, C) if len(E) else np.zeros(0)
+    mcls = np.array([r["frame_class"] for r in rows if r["matched"]])
     summ = {
         "faces": len(rows), "good": int(sum(r["good"] for r in rows)),
         "good_ratio": float(np.mean([r["good"] for r in rows])) if rows else 0.0,
@@ -154,6 +155,8 @@ def run(idf: CameraIdentifier, n_pos: int, n_neg: int, pos_base: int = POS_BASE,
         "err_median": float(np.median(np.hypot(*E.T))) if len(E) else None,
         "nees_mean": float(v.mean()) if len(v) else None,
         "nees_band": list(nees_band(len(E), 2)) if len(E) else None,
+        "nees_by_frame_class": {c: round(float(v[k].mean()), 3) for c in sorted(set(mcls))
+                                for k in [mcls == c]},
         "false_accepted_clutter": int(fa), "clutter_images": n_neg,
         "false_accepted_pallet_images": int(fp_pos),
         "clutter_max_accepted_score": float(np.nanmax(neg_scores)) if fa else None,

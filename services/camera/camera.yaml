@@ -24,6 +24,13 @@
 # accepted when a linear SVM on its root window and score-map shape reaches its frame
 # class's threshold (fitted on calibration clutter, `forksight train camera-verifier`).
 # Single dark frames keep the root threshold. null = root thresholds only.
+# offset_model: the appearance offset regressors (offset.py) refitted per light (lit, dark,
+# backlit) on 6,618 of the deployed detector's own accepted windows, with the peak's shift
+# from its box centre as an extra feature (services/camera/offset_fit.py, eleventh round,
+# `forksight train camera-offset`); null = the filter files' own regressors.
+# covariance_model: the σ scale of each frame class refitted on the deployed pipeline
+# (services/camera/covariance_fit.py, `forksight train camera-covariance`); null = the
+# filter files' scales.
 image_width: 1024
 image_height: 768
 camera_name: camera
@@ -79,6 +86,8 @@ pallet_detector:
   backlight_min_fraction: 0.001
   burst_frames: 3
   verifier_model: models/pallet_verifier.npz
+  offset_model: models/camera_offset.npz
+  covariance_model: models/camera_covariance.json
   low_light_model: null
   low_light_mean: 36.0
   low_light_blur: 3.0

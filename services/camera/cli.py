@@ -36,7 +36,9 @@ def load_camera_config(path: str | Path) -> tuple[Any, Any]:
     cfg = DetectorConfig.from_dict(det, f"{p}: pallet_detector")
     if det and "model" in det and not Path(cfg.model).is_absolute():
         cfg.model = str((p.parent / cfg.model).resolve())
-    for k in ("backlight_model", "low_light_model", "verifier_model"):  # relative to the YAML
+    # file paths relative to the YAML
+    for k in ("backlight_model", "low_light_model", "verifier_model", "covariance_model",
+              "offset_model"):
         v = getattr(cfg, k)
         if v is not None and not Path(v).is_absolute():
             setattr(cfg, k, str((p.parent / v).resolve()))
@@ -476,9 +478,179 @@ def train_camera_verifier(
     sys.stdout.write(json.dumps({"thresholds": thr, **meta}, indent=2) + "\n")
 
 
+def train_camera_covariance(
+    out: Path = typer.Option(Path("services/camera/models/camera_covariance.json"), "--out",
+                             help="Covariance file to write."),
+    camera: Path = typer.Option(DEFAULT_CAMERA_YAML, "--camera",
+                                help="Camera YAML (its detector: filters, gate, bursts, "
+                                "verifier)."),
+    scenes: int = typer.Option(3000, "--scenes", help="Pallet scenes in the evaluation's mix "
+                               "of light (seeds 250000+)."),
+    dark: int = typer.Option(1000, "--dark", help="Pallet scenes drawn all dark (seeds "
+                             "252000+): the single dark frames' own faces."),
+    min_faces: int = typer.Option(30, "--min-faces", help="A frame class with fewer matched "
+                                  "faces keeps its filter file's σ scale."),
+    workers: int = typer.Option(2, "--workers", help="Processes rendering and detecting."),
+    rows_path: Path | None = typer.Option(None, "--rows", help="Keep the matched-face rows "
+                                          "here (re-used when present)."),
+) -> None:
+    """Fit the peak covariance's σ scale per frame class on the deployed pipeline
+    (services/camera/covariance_fit.py)."""
+    import time
+
+    from rich.console import Console
+
+    from forksight.uncertainty import nees_band
+    from services.camera import covariance_fit as CF
+    from services.camera.identifier import CameraIdentifier
+
+    if scenes < 0 or dark < 0 or scenes + dark < 10 or workers < 1 or min_faces < 2:
+        raise InputError("--scenes/--dark ≥ 0 (together ≥ 10), --workers ≥ 1, --min-faces ≥ 2")
+    if not out.parent.is_dir():
+        raise InputError(f"--out: no such directory {out.parent}")
+    con = Console(stderr=True)
+    _, det = load_camera_config(camera)
+    det.roi, det.covariance_model = None, None
+    idf = CameraIdentifier.load(None, det)  # fails early on a bad model path
+    t0 = time.perf_counter()
+    if rows_path is not None and rows_path.is_file():
+        rows = json.loads(rows_path.read_text())
+        con.print(f"{len(rows)} matched faces from {rows_path}")
+    else:
+        con.print(f"[bold]covariance[/]: {scenes} + {dark} dark pallet scenes (seeds "
+                  f"{CF.COVARIANCE_SEED_BASE}+, {CF.COVARIANCE_DARK_BASE}+), {workers} workers")
+        rows = CF.collect(det.to_dict(), CF.jobs(scenes, dark), workers, con.print)
+        if rows_path is not None:
+            rows_path.write_text(json.dumps(rows))
+    try:
+        model = CF.fit(rows, idf.cov_floor, min_faces)
+        even = CF.fit([r for r in rows if r["seed"] % 2 == 0], idf.cov_floor, min_faces)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    old, base = CF.file_scales(idf), CF.no_fit(idf.cov_floor)
+    odd = [r for r in rows if r["seed"] % 2 == 1]
+    report = {}
+    for c in [*CF.FRAME_CLASSES, "all"]:
+        rs = [r for r in rows if c in ("all", r["cls"])]
+        ro = [r for r in odd if c in ("all", r["cls"])]
+        if not rs:
+            continue
+        report[c] = {
+            "faces": len(rs), "nees_file_scales": float(CF.nees_of(rs, base, old).mean()),
+            "nees_fitted_in_sample": float(CF.nees_of(rs, model, old).mean()),
+            "nees_band_95": list(nees_band(len(rs), 2)),
+            "odd_scenes": len(ro),
+            "odd_nees_fitted_on_even": float(CF.nees_of(ro, even, old).mean()) if ro else None,
+            "odd_nees_file_scales": float(CF.nees_of(ro, base, old).mean()) if ro else None,
+            "odd_nees_band_95": list(nees_band(len(ro), 2)) if ro else None}
+    model["fit"] = {"scenes": {"env": scenes, "dark": dark},
+                    "seed_bases": [CF.COVARIANCE_SEED_BASE, CF.COVARIANCE_DARK_BASE],
+                    "file_scales": {c: list(old(c)) for c in CF.FRAME_CLASSES},
+                    "min_faces": min_faces, "report": report,
+                    "models": {"main": Path(det.model).name,
+                               "backlight": Path(det.backlight_model).name
+                               if det.backlight_model else None,
+                               "verifier": Path(det.verifier_model).name
+                               if det.verifier_model else None},
+                    "seconds": round(time.perf_counter() - t0, 1)}
+    CF.save(model, out)
+    con.print(f"wrote {out}: " + ", ".join(
+        f"{c} {v['scale'][0]:.3f} / {v['scale'][1]:.3f} ({v['faces']} faces)"
+        for c, v in model["classes"].items()))
+    sys.stdout.write(json.dumps(model, indent=2) + "\n")
+
+
+def train_camera_offset(
+    out: Path = typer.Option(Path("services/camera/models/camera_offset.npz"), "--out",
+                             help="Offset file to write."),
+    camera: Path = typer.Option(DEFAULT_CAMERA_YAML, "--camera",
+                                help="Camera YAML (its detector: filters, gate, bursts, "
+                                "verifier)."),
+    scenes: int = typer.Option(4000, "--scenes", help="Training pallet scenes in the "
+                               "evaluation's mix of light (seeds 140000+)."),
+    dark: int = typer.Option(1500, "--dark", help="… drawn all dark (seeds 144000+)."),
+    backlit: int = typer.Option(1500, "--backlit", help="… drawn all backlit (146000+)."),
+    groups: str = typer.Option("light", "--groups", help="light: one regressor each for lit, "
+                               "dark and backlit frames; pooled: one for every frame class; "
+                               "class: one per frame class."),
+    descriptor: str = typer.Option("window", "--descriptor", help="window: the whole root "
+                                   "window; columns: its per-column sums (offset.py)."),
+    workers: int = typer.Option(2, "--workers", help="Processes rendering and detecting."),
+    rows_path: Path | None = typer.Option(None, "--rows", help="Keep the matched-face windows "
+                                          "here (.npz; re-used when present)."),
+) -> None:
+    """Fit the appearance offset regressors per frame class on the deployed pipeline's own
+    accepted windows (services/camera/offset_fit.py)."""
+    import time
+
+    from rich.console import Console
+
+    from services.camera import faces
+    from services.camera import offset_fit as OF
+    from services.camera.identifier import CameraIdentifier
+    from services.camera.offset import DESCRIPTORS
+
+    grouping = OF.GROUPINGS.get(groups)
+    if grouping is None:
+        raise InputError(f"--groups: one of {', '.join(OF.GROUPINGS)}, got {groups!r}")
+    if descriptor not in DESCRIPTORS:
+        raise InputError(f"--descriptor: one of {', '.join(DESCRIPTORS)}, got {descriptor!r}")
+    if min(scenes, dark, backlit) < 0 or scenes + dark + backlit < 10 or workers < 1:
+        raise InputError("--scenes/--dark/--backlit ≥ 0 (together ≥ 10), --workers ≥ 1")
+    if not out.parent.is_dir():
+        raise InputError(f"--out: no such directory {out.parent}")
+    con = Console(stderr=True)
+    _, det = load_camera_config(camera)
+    det.roi, det.offset_model = None, None
+    idf = CameraIdentifier.load(None, det)  # fails early on a bad model path
+    b = OF.OFFSET_SEED_BASES
+    try:
+        job_list = faces.jobs([("env", b["env"], scenes), ("dark", b["dark"], dark),
+                               ("backlit", b["backlit"], backlit)])
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    t0 = time.perf_counter()
+    if rows_path is not None and rows_path.is_file():
+        rows = faces.load_rows(rows_path)
+        con.print(f"{len(rows)} matched faces from {rows_path}")
+    else:
+        con.print(f"[bold]offset[/]: {scenes} + {dark} dark + {backlit} backlit pallet scenes "
+                  f"(seeds {b['env']}+, {b['dark']}+, {b['backlit']}+), {workers} workers")
+        rows = faces.collect(det.to_dict(), job_list, workers, con.print, windows=True)
+        if rows_path is not None:
+            faces.save_rows(rows, rows_path)
+    t1 = time.perf_counter()
+    try:
+        even = OF.fit([r for r in rows if r["seed"] % 2 == 0], grouping, kind=descriptor)
+        regs = OF.fit(rows, grouping, kind=descriptor)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    odd = [r for r in rows if r["seed"] % 2 == 1]
+    report = {"odd_scenes_fitted_on_even": OF.error_table(odd, even, OF.file_offsets(idf)),
+              "odd_scenes_file_regressors": OF.error_table(odd, {}, OF.file_offsets(idf))}
+    meta = {"groups": groups, "faces": len(rows),
+            "windows_by_class": {c: sum(r["cls"] == c for r in rows) for c in OF.FRAME_CLASSES},
+            "scenes": {"env": scenes, "dark": dark, "backlit": backlit}, "seed_bases": b,
+            "alphas": {c: r.alpha for c, r in regs.items()}, "held_out": report,
+            "models": {"main": Path(det.model).name,
+                       "backlight": Path(det.backlight_model).name
+                       if det.backlight_model else None},
+            "seconds_collect": round(t1 - t0, 1),
+            "seconds_fit": round(time.perf_counter() - t1, 1)}
+    OF.save(regs, meta, out)
+    was = report["odd_scenes_file_regressors"]
+    con.print(f"wrote {out} — held-out u error: " + "; ".join(
+        f"{c} rms {v['rms_px']:.2f} px (file {was[c]['rms_px']:.2f}), > 9 px "
+        f"{100 * v['over_9px']:.1f} % ({100 * was[c]['over_9px']:.1f} %)"
+        for c, v in report["odd_scenes_fitted_on_even"].items()))
+    sys.stdout.write(json.dumps(meta, indent=2) + "\n")
+
+
 def register(groups: dict[str, typer.Typer], root: typer.Typer) -> None:
     groups["identify"].command("camera")(identify_camera)
     groups["train"].command("camera")(train_camera)
     groups["train"].command("camera-burst")(train_camera_burst)
     groups["train"].command("camera-verifier")(train_camera_verifier)
+    groups["train"].command("camera-covariance")(train_camera_covariance)
+    groups["train"].command("camera-offset")(train_camera_offset)
     groups["eval"].command("camera")(eval_camera)

@@ -205,6 +205,7 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
     t0 = time.perf_counter()
     pallets = accepted = 0
     errors, covs = [], []
+    ncls: list[str] = []  # frame class of each matched face (verifier.frame_class)
     by_cond: dict[str, list[int]] = {"low_light": [0, 0], "backlight": [0, 0], "normal": [0, 0]}
     fp_pos_images = 0
     frames: list[list[np.ndarray]] = []
@@ -221,6 +222,7 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
             frames.append(window)
         out, x, n_avg = identify_window(idf, window, image_id=f"eval-{seed}")
         idents = [d for d, _ in out]
+        fcls = {d.id: g["frame_class"] for d, g in out}
         img = window[-1] if n_avg == 1 else _shown(x)
         bursts["pallet_images_averaged"] += n_avg > 1
         key = condition_key(cond)
@@ -234,6 +236,7 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
             if f.match is not None:
                 errors.append(f.error)
                 covs.append(np.array(f.match.covariance))
+                ncls.append(fcls[f.match.id])
             if f.good:
                 accepted += 1
                 by_cond[key][1] += 1
@@ -292,7 +295,11 @@ def evaluate(idf: CameraIdentifier, cfg: EvalConfig,
             band = nees_band(len(E), 2)
             out.update({"nees_mean": float(np.mean(vals)), "nees_band_95": list(band),
                         "nees_consistent": bool(band[0] <= float(np.mean(vals)) <= band[1]),
-                        "nees_share_within_chi2_95": float(np.mean(vals <= 5.991))})
+                        "nees_share_within_chi2_95": float(np.mean(vals <= 5.991)),
+                        "nees_by_frame_class": {
+                            c: {"faces": int(np.sum(k)), "nees_mean": float(vals[k].mean())}
+                            for c in sorted(set(ncls))
+                            for k in [np.array(ncls) == c]}})
         else:
             out.update({"nees_mean": None, "nees_band_95": None, "nees_consistent": False})
         out.update(timing)
@@ -379,6 +386,10 @@ def markdown_table(r: dict[str, Any]) -> str:
         f"(band {f((r.get('nees_band_95') or [None])[0], '{:.2f}')}–"
         f"{f((r.get('nees_band_95') or [None, None])[1], '{:.2f}')}) |",
     ]
+    if r.get("nees_by_frame_class"):
+        lines.append("| NEES by frame class (faces) | — | " + ", ".join(
+            f"{c} {v['nees_mean']:.2f} ({v['faces']})"
+            for c, v in r["nees_by_frame_class"].items()) + " |")
     if "ms_full_median" in r:
         lines += [
             f"| full pipeline 1024×768, median ms (1 core) | ≤ 100 | {r['ms_full_median']:.1f} |",

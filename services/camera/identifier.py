@@ -16,6 +16,7 @@ import numpy as np
 from forksight.errors import InputError
 from forksight.messages import CameraIdentification
 from services.camera.correction import PeakCorrection
+from services.camera.covariance_fit import load as load_covariance
 from services.camera.gate import BacklightGate, FrameGate
 from services.camera.hog import (
     denoise_by_noise,
@@ -29,6 +30,8 @@ from services.camera.hog import (
 )
 from services.camera.model import RootFilter, score_planes_max
 from services.camera.offset import OffsetRegressor
+from services.camera.offset_fit import load as load_offsets
+from services.camera.offset_fit import peak_shift
 from services.camera.scoremap import (
     Detection,
     check_detection,
@@ -119,6 +122,12 @@ class DetectorConfig:
     # shape the thesis's tests let through) is below the threshold: the same decisions,
     # without the map fusion cost of the many low proposals (False = always describe).
     verifier_skip: bool = True
+    # Peak covariance fitted on the deployed pipeline per frame class (covariance_fit.py;
+    # None = the σ scales the filter files carry). An explicit cov_scale overrides both.
+    covariance_model: str | None = None
+    # Appearance offset regressors fitted per frame class on the deployed pipeline
+    # (offset_fit.py; None = the filter files' own, offset.py). Needs offset_regressor.
+    offset_model: str | None = None
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "pallet_detector") -> DetectorConfig:
@@ -163,9 +172,20 @@ class CameraIdentifier:
     gate: FrameGate | None = field(default=None, init=False, repr=False)
     frame_filter: str = field(default="main", init=False)  # "backlight" for that specialist
     verifier: Verifier | None = field(default=None, init=False, repr=False)
+    covariance: dict[str, Any] | None = field(default=None, init=False, repr=False)
+    offsets: dict[str, OffsetRegressor] = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
         c = self.config
+        if c.covariance_model is not None:
+            self.covariance = load_covariance(c.covariance_model)
+        if c.offset_model is not None:
+            self.offsets = load_offsets(c.offset_model)[0]
+            fh, fw = self.filt.shape
+            if any(r.fw != fw or r.coef.size != (fh if r.kind == "window" else 1) * fw * 31
+                   for r in self.offsets.values()):
+                raise InputError(f"{c.offset_model}: offset regressors do not match the "
+                                 f"root filter's {fw} columns")
         if c.verifier_model is not None:
             p = Path(c.verifier_model)
             if not p.is_file():
@@ -248,6 +268,11 @@ class CameraIdentifier:
         """σ scale of a frame: denoised low-light frames have their own fitted scale when the
         model carries one (their peaks scatter ~2× wider than the eq. 3.3 spread says), and
         a dark burst of several still frames (burst.py) its own again (less noise)."""
+        if self.covariance is not None and self.config.cov_scale is None:
+            fitted = self.covariance["classes"].get(frame_class(self.frame_filter, low_light,
+                                                                frames))
+            if fitted is not None:  # the deployed pipeline's own fit (covariance_fit.py)
+                return float(fitted["scale"][0]), float(fitted["scale"][1])
         meta = self.filt.meta
         c = meta.get("cov_scale_low_light")
         if low_light and frames > 1 and meta.get("cov_scale_low_light_burst") is not None:
@@ -265,6 +290,8 @@ class CameraIdentifier:
     @property
     def cov_floor(self) -> float:
         f = self.config.cov_floor_px
+        if f is None and self.covariance is not None:
+            f = self.covariance["floor_px"]
         return float(f if f is not None else self.filt.meta.get("cov_floor_px", 0.0))
 
     def hog_setting(self, name: str) -> float | None:
@@ -321,6 +348,13 @@ class CameraIdentifier:
             return None
         d = self.filt.meta.get("offset_regressor")
         return OffsetRegressor.from_dict(d) if d else None
+
+    def offset_regressor_for(self, cls: str) -> OffsetRegressor | None:
+        """The appearance offset of a frame class: the offset file's (offset_fit.py) when it
+        has one for the class, else the filter file's."""
+        if self.config.offset_regressor and cls in self.offsets:
+            return self.offsets[cls]
+        return self.offset_regressor
 
     @property
     def max_levels(self) -> int:
@@ -437,7 +471,7 @@ class CameraIdentifier:
         corr = self.correction
         a_u, a_v = self.cov_scale_for(low, frames)
         floor = self.cov_floor
-        reg = self.offset_regressor
+        reg = self.offset_regressor_for(vcls)
         t_v = ver.threshold_for(vcls) if ver is not None else 0.0
         max_std = self.config.max_ellipse / ellipse_extent((1.0, 1.0), self.config.ellipse_p)[0]
         kept: list[tuple[float, float, float, float]] = []  # accepted boxes (verifier on)
@@ -475,7 +509,7 @@ class CameraIdentifier:
             raw_peak = (peak[0], peak[1] + v_off)
             du = 0.0
             if accepted and reg is not None:  # appearance (yaw) offset, see offset.py
-                du = reg.predict(win) * (bbox[2] - bbox[0])
+                du = reg.predict(win, peak_shift(raw_peak[0], bbox)) * (bbox[2] - bbox[0])
             final = (corr.apply((raw_peak[0] + du, raw_peak[1]), bbox) if accepted
                      else raw_peak)  # eq. 5.10
             cov = [[(a_u * std[0]) ** 2 + floor**2, 0.0], [0.0, (a_v * std[1]) ** 2 + floor**2]]

@@ -180,12 +180,13 @@ def score_planes_max(planes: np.ndarray, weights: list[np.ndarray], bias: float 
 
     Same numbers, less work: the tap planes of the zero border are exactly 0, so the BLAS
     product is run only on the real rows (each output element is the same K = 31 dot
-    product, so the values are bit-identical to the product over the padded map). The
+    product as over the padded map). The
     buffer's rows share their zero columns: in the flat layout the right padding of row r
     and the left padding of row r + 1 are adjacent, so ONE gap of G = max(px, 2·px − fw + 1)
     zero columns (row period w0 + G, plus a px tail) gives every window the same taps in the
-    same order as the 2·px-padded map — the same float32 chain of sums, bit-identical
-    (tested) — on a buffer up to ≈ 1.4× smaller, filled by one BLAS call per level and
+    same order as the 2·px-padded map — the same float32 sums, equal to their rounding
+    (tested; bit-identical where the BLAS blocks both shapes alike) — on a buffer up to
+    ≈ 1.4× smaller, filled by one BLAS call per level and
     filter instead of one per feature row. ``biases``: per-filter biases, see
     ``score_map_max``.
     """

@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
 from typing import Any
 
 import numpy as np
 
+from services.camera.pool import parallel_map
 from services.camera.verifier import (
     FRAME_CLASSES,
     POOLED,
@@ -129,28 +128,10 @@ def collect(det: dict[str, Any], jobs: list[tuple[str, int, bool]], proposal: fl
     """Candidates of every job (kind, seed, no_pallets), in job order."""
     X: list[np.ndarray] = []
     rows: list[dict[str, Any]] = []
-    args = (det, proposal, cache, burst)
-    step = max(1, len(jobs) // 20)
-    if workers <= 1:
-        _init(*args)
-        results = map(_candidates, jobs)
-        pool = None
-    else:
-        # one BLAS thread per worker (read by numpy when the spawned child imports it)
-        for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(k, "1")
-        pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
-                                   initializer=_init, initargs=args)
-        results = pool.map(_candidates, jobs, chunksize=8)
-    try:
-        for k, (x, r) in enumerate(results):
-            X += x
-            rows += r
-            if (k + 1) % step == 0 or k + 1 == len(jobs):
-                log(f"  {k + 1}/{len(jobs)} scenes, {len(rows)} candidates")
-    finally:
-        if pool is not None:
-            pool.shutdown()
+    for x, r in parallel_map(_candidates, jobs, _init, (det, proposal, cache, burst), workers,
+                             log, "scenes"):
+        X += x
+        rows += r
     return Candidates(np.array(X, np.float32).reshape(len(X), -1 if X else dim), rows)
 
 

@@ -130,8 +130,13 @@ def test_deployed_pipeline_bursts_dark_frames_with_their_own_sigma_scale(dark_bu
     from services.camera.burst import identify_window
     from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config
 
-    _, cfg = load_camera_config(DEFAULT_CAMERA_YAML)
-    assert cfg.burst_frames == 3
+    from dataclasses import replace
+
+    _, deployed = load_camera_config(DEFAULT_CAMERA_YAML)
+    assert deployed.burst_frames == 3
+    # the filter file's scales (the deployed covariance file refits them: covariance_fit.py,
+    # test_camera_covariance.py)
+    cfg = replace(deployed, covariance_model=None)
     idf = CameraIdentifier.load(None, cfg)
     meta = idf.filt.meta
     assert meta["burst_calibration"]["frames"] == cfg.burst_frames
@@ -148,8 +153,6 @@ def test_deployed_pipeline_bursts_dark_frames_with_their_own_sigma_scale(dark_bu
     assert any(d.accepted for d, _ in out), "the averaged dark pallet should be found"
     # the σ scale alone: root thresholds only (the verifier proposes lower on bursts, so
     # with it the burst and the single frame would not have the same candidates)
-    from dataclasses import replace
-
     root = CameraIdentifier.load(None, replace(cfg, verifier_model=None))
     out, x, n = identify_window(root, list(frames[:3]))
     one = root.identify_debug(x)  # the same image, told it is a single frame

@@ -89,3 +89,52 @@ def test_verifier_training_bad_input_exit_2(tmp_path, capsys):
     cv2.imwrite(str(img), np.zeros((768, 1024, 3), np.uint8))
     code, _, err = run(["identify", "camera", str(img), "--camera", str(bad)], capsys)
     assert code == 2 and "missing.npz: no such camera verifier file" in err
+
+
+def test_covariance_fit_cli_bad_input_and_a_fit_from_kept_rows(tmp_path, capsys):
+    import json
+
+    import numpy as np
+
+    code, _, err = run(["train", "camera-covariance", "--scenes", "-1"], capsys)
+    assert code == 2 and "--scenes" in err
+    code, _, err = run(["train", "camera-covariance", "--workers", "0"], capsys)
+    assert code == 2 and "--workers" in err
+    code, _, err = run(["train", "camera-covariance", "--out", str(tmp_path / "no" / "c.json")],
+                       capsys)
+    assert code == 2 and "no such directory" in err
+    # kept rows (--rows) are re-used: no scene is rendered
+    rng = np.random.default_rng(3)
+    std = rng.uniform(3.0, 20.0, size=(300, 2))
+    err_px = rng.standard_normal((300, 2)) * np.sqrt((0.3 * std) ** 2 + 0.25)
+    rows = [{"kind": "env", "seed": 250_000 + i, "cls": "normal", "err": list(e),
+             "std": list(s), "size": [300.0, 55.0], "score": 1.0, "good": True,
+             "distance": 3.0} for i, (e, s) in enumerate(zip(err_px, std, strict=True))]
+    kept = tmp_path / "rows.json"
+    kept.write_text(json.dumps(rows))
+    out = tmp_path / "cov.json"
+    code, stdout, _ = run(["train", "camera-covariance", "--rows", str(kept), "--out", str(out)],
+                          capsys)
+    assert code == 0
+    model = json.loads(out.read_text())
+    assert set(model["classes"]) == {"normal"}  # the other classes keep their file scales
+    assert abs(model["classes"]["normal"]["scale"][0] - 0.3) < 0.04
+    rep = model["fit"]["report"]["normal"]
+    assert rep["faces"] == 300 and rep["odd_scenes"] == 150
+    lo, hi = rep["odd_nees_band_95"]
+    assert lo <= rep["odd_nees_fitted_on_even"] <= hi
+    assert json.loads(stdout)["classes"] == model["classes"]
+
+
+def test_offset_fit_cli_bad_input_exit_2(tmp_path, capsys):
+    code, _, err = run(["train", "camera-offset", "--groups", "some"], capsys)
+    assert code == 2 and "--groups" in err
+    code, _, err = run(["train", "camera-offset", "--descriptor", "rows"], capsys)
+    assert code == 2 and "--descriptor" in err
+    code, _, err = run(["train", "camera-offset", "--dark", "-1"], capsys)
+    assert code == 2 and "--dark" in err
+    code, _, err = run(["train", "camera-offset", "--scenes", "20000"], capsys)
+    assert code == 2 and "scene block" in err
+    code, _, err = run(["train", "camera-offset", "--out", str(tmp_path / "no" / "o.npz")],
+                       capsys)
+    assert code == 2 and "no such directory" in err

@@ -66,13 +66,16 @@ def test_comparison_detects_a_changed_output(equivalence):
 
 
 # --- Round 7 fast paths, each against the code it replaced (small synthetic inputs) --------
-# Comparisons are on the raw bytes (tobytes), so even a sign-of-zero change would fail.
+# Comparisons are on the raw bytes (tobytes), so even a sign-of-zero change would fail —
+# except the BLAS scoring, which is compared to its float32 rounding (SCORE_ATOL).
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from services.camera import hog, scoremap  # noqa: E402
 from services.camera.model import _max_shifted, score_planes_max  # noqa: E402
+
+SCORE_ATOL = 5e-5  # float32 rounding of a 4,464-term score (see the scoring test)
 
 
 def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
@@ -186,10 +189,14 @@ def test_shared_gap_scores_equal_replaced_scoring(pad, k):
     biases = None if k == 1 else [0.1, -0.4]
     want = _head_score_planes_max(planes, ws, -0.3, pad, biases)
     got = score_planes_max(planes, ws, -0.3, pad, biases)
-    assert want.size > 0 and _same_bits(got, want)
+    # The same dot products. The BLAS may block the two layouts' matrix products
+    # differently (numpy 2.4.6's OpenBLAS on a fresh machine does), so the float32 sums
+    # agree to their rounding (≤ 8e-6 on scores of ±40), not always bit for bit.
+    assert want.size > 0 and got.shape == want.shape and got.dtype == want.dtype
+    np.testing.assert_allclose(got, want, rtol=0, atol=SCORE_ATOL)
     bad = planes.copy()
-    bad[0, 7, 20] = np.nextafter(bad[0, 7, 20], np.float32(1))  # one ulp of one feature
-    assert not _same_bits(score_planes_max(bad, ws, -0.3, pad, biases), want)
+    bad[0, 7, 20] += np.float32(0.01)  # one feature moved by 0.01 is seen
+    assert np.abs(score_planes_max(bad, ws, -0.3, pad, biases) - want).max() > 10 * SCORE_ATOL
 
 
 def test_in_place_map_fusion_equal_replaced_fusion():

@@ -87,7 +87,9 @@ def test_implicitly_padded_scores_equal_padded_reference(pad, mirror):
     want = score_map_max(feats, ws, -0.3)
     got = score_planes_max(planes, ws, -0.3, pad)
     assert got.shape == want.shape
-    assert np.array_equal(got, want)  # the same BLAS dot products, summed in the same order
+    # the same dot products; their float32 sums agree to rounding (the BLAS may block the
+    # two layouts differently: test_camera_speed_equivalence.py)
+    np.testing.assert_allclose(got, want, rtol=0, atol=5e-5)
 
 
 def test_too_small_level_gives_empty_map():
