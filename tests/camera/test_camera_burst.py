@@ -127,10 +127,10 @@ def test_frame_window_keeps_still_frames_within_its_span():
 def test_deployed_pipeline_bursts_dark_frames_with_their_own_sigma_scale(dark_burst):
     """camera.yaml averages 3 still dark frames; the model carries a σ scale for dark bursts
     (fitted by `forksight train camera-burst`), used only when the image is a burst."""
+    from dataclasses import replace
+
     from services.camera.burst import identify_window
     from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config
-
-    from dataclasses import replace
 
     _, deployed = load_camera_config(DEFAULT_CAMERA_YAML)
     assert deployed.burst_frames == 3
