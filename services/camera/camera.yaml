@@ -24,6 +24,10 @@
 # accepted when a linear SVM on its root window and score-map shape reaches its frame
 # class's threshold (fitted on calibration clutter, `forksight train camera-verifier`).
 # Single dark frames keep the root threshold. null = root thresholds only.
+# verifier_floor: 0.0 — the verifier sees only candidates the root filter itself scores
+# positive (its SVM's boundary), so it raises the bar and never lowers it below 0 (eleventh
+# round: a clutter plank stack at root −0.40 reached the verifier's threshold; 3 of 3,769
+# calibration faces score below 0). null = down to the verifier file's proposal (−1.0).
 # offset_model: the appearance offset regressors (offset.py) refitted per light (lit, dark,
 # backlit) on 6,618 of the deployed detector's own accepted windows, with the peak's shift
 # from its box centre as an extra feature (services/camera/offset_fit.py, eleventh round,
@@ -86,6 +90,7 @@ pallet_detector:
   backlight_min_fraction: 0.001
   burst_frames: 3
   verifier_model: models/pallet_verifier.npz
+  verifier_floor: 0.0
   offset_model: models/camera_offset.npz
   covariance_model: models/camera_covariance.json
   low_light_model: null

@@ -122,6 +122,9 @@ class DetectorConfig:
     # shape the thesis's tests let through) is below the threshold: the same decisions,
     # without the map fusion cost of the many low proposals (False = always describe).
     verifier_skip: bool = True
+    # Root score a candidate must reach before the verifier sees it (None = the verifier
+    # file's proposal score, −1.0): the verifier then only raises the bar above it.
+    verifier_floor: float | None = None
     # Peak covariance fitted on the deployed pipeline per frame class (covariance_fit.py;
     # None = the σ scales the filter files carry). An explicit cov_scale overrides both.
     covariance_model: str | None = None
@@ -465,6 +468,8 @@ class CameraIdentifier:
         thr = self.threshold_for(low, frames)
         if ver is not None and self.config.threshold is None:
             thr = ver.proposal  # the verifier decides above its proposal score
+            if self.config.verifier_floor is not None:  # … and above this root score
+                thr = max(thr, float(self.config.verifier_floor))
         dets = nms(self.raw_detections(scales, maps, thr), self.config.nms_overlap)
         dets = dets[: self.config.max_detections]
         out = []
