@@ -87,8 +87,9 @@ def _ridge_path(X: np.ndarray, y: np.ndarray, alphas: tuple[float, ...],
     F = np.zeros((len(X), 0)) if free is None else np.asarray(free, float).reshape(len(X), -1)
     fm = F.mean(axis=0)
     Fc = F - fm
+    Fc[:, np.linalg.norm(Fc, axis=0) < 1e-9 * np.sqrt(len(X))] = 0.0  # constant: no feature
     if F.shape[1]:
-        pinv = np.linalg.pinv(Fc)
+        pinv = np.linalg.pinv(Fc)  # a zeroed (constant) column gets weight 0
         Xc, yc = Xc - Fc @ (pinv @ Xc), yc - Fc @ (pinv @ yc)
     u, sv, vt = np.linalg.svd(Xc, full_matrices=False)
     uty = u.T @ yc

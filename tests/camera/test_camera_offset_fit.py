@@ -33,7 +33,7 @@ def test_whole_window_descriptor_mirrors_and_fits_antisymmetrically():
     np.testing.assert_allclose(mirror_descriptor(descriptor(w, "window"), 24),
                                descriptor(mirror_features(w), "window"), atol=1e-12)
     assert descriptor(w, "window").shape == (6 * 24 * 31,)
-    X, t = _windows(400, rng)
+    X, t = _windows(250, rng)
     reg = fit_offset_regressor(X, t, seed=0, kind="window")
     Xt, tt = _windows(100, np.random.default_rng(5))
     pred = np.array([reg.predict(x) for x in Xt])
@@ -54,12 +54,29 @@ def _rows(n: int, cls: str, seed0: int, rng: np.random.Generator) -> list[dict]:
             for i in range(n)]
 
 
+def test_the_peak_shift_is_an_unpenalised_feature():
+    """Targets that are −0.6 × the peak's shift plus the window's offset: the fit recovers
+    the shift weight whatever the ridge strength, keeps the mirror antisymmetry, and gives a
+    constant shift no weight."""
+    rng = np.random.default_rng(11)
+    X, t = _windows(250, rng)
+    sh = rng.uniform(-0.08, 0.08, 250)
+    reg = fit_offset_regressor(X, t - 0.6 * sh, seed=0, kind="window", shift=sh,
+                               alphas=(300.0,))
+    assert reg.shift_coef == pytest.approx(-0.6, abs=0.02)
+    x = X[0]
+    assert reg.predict(mirror_features(x), -sh[0]) == pytest.approx(-reg.predict(x, sh[0]),
+                                                                      abs=2e-3)
+    flat = fit_offset_regressor(X, t, seed=0, kind="window", shift=np.full(250, 1e-17))
+    assert flat.shift_coef == 0.0
+
+
 def test_fit_per_group_beats_no_offset_and_files_round_trip(tmp_path):
     rng = np.random.default_rng(6)
-    rows = _rows(300, "normal", 0, rng) + _rows(300, "backlight", 1000, rng)
+    rows = _rows(200, "normal", 0, rng) + _rows(200, "backlight", 1000, rng)
     rows.append({**rows[0], "center_u": rows[0]["raw_u"] + 80.0})  # gross mismatch: left out
     W, frac, sh, keep = OF.targets(rows)
-    assert W.shape == (601, 6, 24, 31) and keep.sum() == 600
+    assert W.shape == (401, 6, 24, 31) and keep.sum() == 400
     np.testing.assert_allclose(sh, 0.0, atol=1e-12)  # these peaks sit at their box centres
     regs = OF.fit(rows, OF.GROUPINGS["light"], kind="window")
     assert set(regs) == {"normal", "backlight"}  # no dark windows: those classes are left out
@@ -126,7 +143,9 @@ def test_identifier_takes_each_frame_class_offset_from_the_file(tmp_path):
     for d, g in got:
         assert g["frame_class"] == "normal"
         w = d.bbox[2] - d.bbox[0]
-        assert g["offset_px"] == pytest.approx(idf.offsets["normal"].predict(g["window"]) * w)
+        shift = OF.peak_shift(g["raw_peak"][0], d.bbox)
+        assert g["offset_px"] == pytest.approx(
+            idf.offsets["normal"].predict(g["window"], shift) * w)
     # a regressor for another window size is refused
     bad = {"normal": replace(regs["normal"], fw=12)}
     OF.save(bad, {}, p)

@@ -229,6 +229,7 @@ def test_deployed_verifier_skip_changes_no_decision():
 
     _, cfg = load_camera_config(DEFAULT_CAMERA_YAML)
     assert cfg.verifier_model is not None, "camera.yaml names the verifier"
+    cfg = replace(cfg, verifier_floor=None)  # every proposal down to −1.0 (more to skip)
     fast = CameraIdentifier.load(None, cfg)
     full = CameraIdentifier.load(None, replace(cfg, verifier_skip=False))
     assert fast.verifier.decides and fast.verifier.meta["training"]["candidates"] > 1000
@@ -242,3 +243,30 @@ def test_deployed_verifier_skip_changes_no_decision():
                        for d, g in a)
         accepted += sum(d.accepted for d, _ in a)
     assert skipped > 0 and accepted > 0  # both paths were exercised
+
+
+def test_verifier_floor_only_removes_the_candidates_below_it():
+    """camera.yaml's verifier_floor 0.0: the verifier sees only candidates the root filter
+    scores positive. Every other candidate, decision and peak is the one without the floor
+    (NMS and the verifier go down the candidates in score order)."""
+    from dataclasses import replace
+
+    from services.camera.cli import DEFAULT_CAMERA_YAML, load_camera_config
+    from services.camera.evaluate import _render
+    from services.camera.train import EVAL_SEED_MIN
+
+    _, cfg = load_camera_config(DEFAULT_CAMERA_YAML)
+    assert cfg.verifier_floor == 0.0
+    floored = CameraIdentifier.load(None, cfg)
+    unfloored = CameraIdentifier.load(None, replace(cfg, verifier_floor=None))
+    below = 0
+    for i in range(8):
+        img, _, _ = _render(EVAL_SEED_MIN + 96_000 + i, i % 2 == 1, (1.5, 4.0), (-15.0, 15.0))
+        a = [d for d, _ in floored.identify_debug(img)]
+        b = [d for d, _ in unfloored.identify_debug(img)]
+        assert all(d.score >= 0.0 for d in a)
+        keep = [d for d in b if d.score >= 0.0]
+        assert [(d.bbox, d.accepted, d.peak) for d in a] == [
+            (d.bbox, d.accepted, d.peak) for d in keep]
+        below += len(b) - len(keep)
+    assert below > 0  # the floor removed candidates (the comparison is not vacuous)
