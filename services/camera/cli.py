@@ -468,14 +468,21 @@ def train_camera_verifier(
             "calibration": {**info, "margin": margin, "scenes": {
                 "env": cal_env, "low_light": cal_dark, "burst": cal_burst,
                 "backlight": cal_backlight}, "seconds": round(t1 - t0, 1)},
-            "models": {"main": Path(det.model).name,
-                       "backlight": Path(det.backlight_model).name
-                       if det.backlight_model else None}}
+            "models": _model_names(det, verifier=False)}
     meta["training"]["decides"] = list(decides)
     Verifier(W, B, idf.filt.shape, proposal, thr, meta, grouping, decides).save(out)
     con.print(f"wrote {out}: thresholds " + ", ".join(f"{k} {v:.3f}" for k, v in thr.items())
               + f"; decides {', '.join(decides) or 'no frame class'}")
     sys.stdout.write(json.dumps({"thresholds": thr, **meta}, indent=2) + "\n")
+
+
+def _model_names(det: Any, verifier: bool = True) -> dict[str, str | None]:
+    """The file names of the detector's models, for a fit's record."""
+    names = {"main": Path(det.model).name,
+             "backlight": Path(det.backlight_model).name if det.backlight_model else None}
+    if verifier:
+        names["verifier"] = Path(det.verifier_model).name if det.verifier_model else None
+    return names
 
 
 def train_camera_covariance(
@@ -487,7 +494,7 @@ def train_camera_covariance(
     scenes: int = typer.Option(3000, "--scenes", help="Pallet scenes in the evaluation's mix "
                                "of light (seeds 250000+)."),
     dark: int = typer.Option(1000, "--dark", help="Pallet scenes drawn all dark (seeds "
-                             "252000+): the single dark frames' own faces."),
+                             "260000+): the single dark frames' own faces."),
     min_faces: int = typer.Option(30, "--min-faces", help="A frame class with fewer matched "
                                   "faces keeps its filter file's σ scale."),
     workers: int = typer.Option(2, "--workers", help="Processes rendering and detecting."),
@@ -547,11 +554,7 @@ def train_camera_covariance(
                     "seed_bases": [CF.COVARIANCE_SEED_BASE, CF.COVARIANCE_DARK_BASE],
                     "file_scales": {c: list(old(c)) for c in CF.FRAME_CLASSES},
                     "min_faces": min_faces, "report": report,
-                    "models": {"main": Path(det.model).name,
-                               "backlight": Path(det.backlight_model).name
-                               if det.backlight_model else None,
-                               "verifier": Path(det.verifier_model).name
-                               if det.verifier_model else None},
+                    "models": _model_names(det),
                     "seconds": round(time.perf_counter() - t0, 1)}
     CF.save(model, out)
     con.print(f"wrote {out}: " + ", ".join(
@@ -632,9 +635,7 @@ def train_camera_offset(
             "windows_by_class": {c: sum(r["cls"] == c for r in rows) for c in OF.FRAME_CLASSES},
             "scenes": {"env": scenes, "dark": dark, "backlit": backlit}, "seed_bases": b,
             "alphas": {c: r.alpha for c, r in regs.items()}, "held_out": report,
-            "models": {"main": Path(det.model).name,
-                       "backlight": Path(det.backlight_model).name
-                       if det.backlight_model else None},
+            "models": _model_names(det, verifier=False),
             "seconds_collect": round(t1 - t0, 1),
             "seconds_fit": round(time.perf_counter() - t1, 1)}
     OF.save(regs, meta, out)

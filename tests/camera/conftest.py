@@ -48,3 +48,20 @@ def synthetic_renderer(width: int = 320, height: int = 240):
 @pytest.fixture
 def synth():
     return synthetic_renderer()
+
+
+def _simulated_pallet(seed: int, yaw_deg: float = 0.0, distance: float = 2.5) -> np.ndarray:
+    """One pallet alone in the simulated warehouse, rendered by the project simulator."""
+    from forksight.sim.camera import render_image
+    from forksight.sim.scenarios import random_scenario
+
+    scn = random_scenario(seed, n_pallets=1, distance=(distance, distance),
+                          yaw_deg=(yaw_deg, yaw_deg), distractors=False)
+    return render_image(scn.scene, scn.world_T_camera(), scn.rig.intrinsics,
+                        np.random.default_rng(0)).image
+
+
+@pytest.fixture
+def simulated_pallet():
+    """``simulated_pallet(seed, yaw_deg=0, distance=2.5)`` → the rendered BGR image."""
+    return _simulated_pallet

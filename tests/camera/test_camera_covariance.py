@@ -81,7 +81,7 @@ def test_file_round_trip_and_bad_files(tmp_path):
         CF.load(p)
 
 
-def test_identifier_takes_each_frame_class_scale_from_the_file(tmp_path):
+def test_identifier_takes_each_frame_class_scale_from_the_file(tmp_path, simulated_pallet):
     _, cfg = load_camera_config(DEFAULT_CAMERA_YAML)
     cfg = replace(cfg, covariance_model=None)
     base = CameraIdentifier.load(None, cfg)
@@ -103,14 +103,7 @@ def test_identifier_takes_each_frame_class_scale_from_the_file(tmp_path):
                                                cov_scale=(0.9, 0.8)))
     assert over.cov_scale_for(False, 1) == (0.9, 0.8)
     # the identification's covariance is the scaled eq. 3.3 spread plus the floor
-    from forksight.sim.camera import render_image
-    from forksight.sim.scenarios import random_scenario
-
-    scn = random_scenario(300_000, n_pallets=1, distance=(2.5, 2.5), yaw_deg=(0.0, 0.0),
-                          distractors=False)
-    img = render_image(scn.scene, scn.world_T_camera(), scn.rig.intrinsics,
-                       np.random.default_rng(0)).image
-    out = [(d, g) for d, g in idf.identify_debug(img) if d.accepted]
+    out = [(d, g) for d, g in idf.identify_debug(simulated_pallet(300_000)) if d.accepted]
     assert out, "the rendered pallet should be found"
     for d, g in out:
         a = idf.cov_scale_for(g["low_light"], g["frames"])

@@ -115,7 +115,7 @@ def test_bad_offset_files_are_one_clear_error(tmp_path):
         OF.load(p)
 
 
-def test_identifier_takes_each_frame_class_offset_from_the_file(tmp_path):
+def test_identifier_takes_each_frame_class_offset_from_the_file(tmp_path, simulated_pallet):
     _, cfg = load_camera_config(DEFAULT_CAMERA_YAML)
     cfg = replace(cfg, offset_model=None)
     base = CameraIdentifier.load(None, cfg)
@@ -131,14 +131,8 @@ def test_identifier_takes_each_frame_class_offset_from_the_file(tmp_path):
                                               offset_regressor=False))
     assert off.offset_regressor_for("normal") is None
     # the accepted peak moves by the file's prediction × box width
-    from forksight.sim.camera import render_image
-    from forksight.sim.scenarios import random_scenario
-
-    scn = random_scenario(300_001, n_pallets=1, distance=(2.5, 2.5), yaw_deg=(10.0, 10.0),
-                          distractors=False)
-    img = render_image(scn.scene, scn.world_T_camera(), scn.rig.intrinsics,
-                       np.random.default_rng(0)).image
-    got = [(d, g) for d, g in idf.identify_debug(img, debug=True) if d.accepted]
+    got = [(d, g) for d, g in idf.identify_debug(simulated_pallet(300_001, 10.0), debug=True)
+           if d.accepted]
     assert got, "the rendered pallet should be found"
     for d, g in got:
         assert g["frame_class"] == "normal"
