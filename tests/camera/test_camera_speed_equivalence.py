@@ -35,7 +35,8 @@ GOLDEN_SETTINGS = {"low_light_blur": 2.0, "low_light_mean": 36.0, "per_octave": 
                    "fusion_octaves": 0.8, "roi": None, "image_scale": 1.0, "max_shift": 0.2,
                    "max_ellipse": 0.5, "nms_overlap": 0.5, "offset_regressor": False,
                    "backlight_model": None, "low_light_model": None,
-                   "verifier_model": None}  # one filter, no verifier, as recorded
+                   "verifier_model": None, "verifier_floor": None, "offset_model": None,
+                   "covariance_model": None}  # one filter, its own σ scale, as recorded
 
 
 @pytest.fixture(scope="module")
