@@ -509,6 +509,7 @@ def train_camera_covariance(
 
     from forksight.uncertainty import nees_band
     from services.camera import covariance_fit as CF
+    from services.camera import faces
     from services.camera.identifier import CameraIdentifier
 
     if scenes < 0 or dark < 0 or scenes + dark < 10 or workers < 1 or min_faces < 2:
@@ -526,7 +527,11 @@ def train_camera_covariance(
     else:
         con.print(f"[bold]covariance[/]: {scenes} + {dark} dark pallet scenes (seeds "
                   f"{CF.COVARIANCE_SEED_BASE}+, {CF.COVARIANCE_DARK_BASE}+), {workers} workers")
-        rows = CF.collect(det.to_dict(), CF.jobs(scenes, dark), workers, con.print)
+        try:
+            job_list = CF.jobs(scenes, dark)
+        except ValueError as exc:
+            raise InputError(str(exc)) from exc
+        rows = faces.collect(det.to_dict(), job_list, workers, con.print)
         if rows_path is not None:
             rows_path.write_text(json.dumps(rows))
     try:

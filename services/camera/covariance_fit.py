@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 
 from forksight.errors import InputError
-from services.camera import faces
 from services.camera.verifier import FRAME_CLASSES
 
 COVARIANCE_SEED_BASE = 250_000  # evaluation-mix pallet scenes 250000 + i
@@ -36,14 +35,10 @@ FORMAT = "forksight-camera-covariance/1"
 
 
 def jobs(n_env: int, n_dark: int) -> list[tuple[str, int]]:
+    from services.camera import faces  # the scene machinery, only when collecting
+
     return faces.jobs([("env", COVARIANCE_SEED_BASE, n_env),
                        ("dark", COVARIANCE_DARK_BASE, n_dark)])
-
-
-def collect(det: dict[str, Any], job_list: list[tuple[str, int]], workers: int = 1,
-            log: Callable[[str], None] = lambda s: None) -> list[dict[str, Any]]:
-    """Matched-face rows of every scene (faces.collect), in job order."""
-    return faces.collect(det, job_list, workers, log)
 
 
 def sigma_scale(err: np.ndarray, std: np.ndarray, floor: float) -> np.ndarray:

@@ -29,9 +29,8 @@ from services.camera.hog import (
     to_gray,
 )
 from services.camera.model import RootFilter, score_planes_max
-from services.camera.offset import OffsetRegressor
+from services.camera.offset import OffsetRegressor, peak_shift
 from services.camera.offset_fit import load as load_offsets
-from services.camera.offset_fit import peak_shift
 from services.camera.scoremap import (
     Detection,
     check_detection,

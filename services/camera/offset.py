@@ -18,6 +18,7 @@ for a frontal face.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -73,6 +74,11 @@ class OffsetRegressor:
         return cls(np.asarray(d["coef"], dtype=np.float64), float(d["intercept"]),
                    int(d["fw"]), float(d.get("alpha", 0.0)), str(d.get("kind", "columns")),
                    None if sc is None else float(sc))
+
+
+def peak_shift(raw_u: float, bbox: Any) -> float:
+    """The eq. 3.3 peak's shift from its box centre, in box widths (a regressor feature)."""
+    return (float(raw_u) - 0.5 * (bbox[0] + bbox[2])) / max(float(bbox[2] - bbox[0]), 1e-9)
 
 
 def _ridge_path(X: np.ndarray, y: np.ndarray, alphas: tuple[float, ...],

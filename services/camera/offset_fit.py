@@ -21,7 +21,12 @@ from typing import Any
 import numpy as np
 
 from forksight.errors import InputError
-from services.camera.offset import DESCRIPTORS, OffsetRegressor, fit_offset_regressor
+from services.camera.offset import (
+    DESCRIPTORS,
+    OffsetRegressor,
+    fit_offset_regressor,
+    peak_shift,
+)
 from services.camera.verifier import FRAME_CLASSES
 
 OFFSET_SEED_BASES = {"env": 140_000, "dark": 144_000, "backlit": 146_000}  # training range
@@ -30,11 +35,6 @@ GROUPINGS = {"pooled": dict.fromkeys(FRAME_CLASSES, "all"),
                        "backlight": "backlit"},
              "class": {c: c for c in FRAME_CLASSES}}
 MAX_TARGET_PX = 40.0  # a match further off is a gross mismatch, not an offset (train.py)
-
-
-def peak_shift(raw_u: float, bbox: Any) -> float:
-    """The eq. 3.3 peak's shift from its box centre, in box widths (a regressor feature)."""
-    return (float(raw_u) - 0.5 * (bbox[0] + bbox[2])) / max(float(bbox[2] - bbox[0]), 1e-9)
 
 
 def targets(rows: list[dict[str, Any]]

@@ -100,6 +100,8 @@ def test_covariance_fit_cli_bad_input_and_a_fit_from_kept_rows(tmp_path, capsys)
     assert code == 2 and "--scenes" in err
     code, _, err = run(["train", "camera-covariance", "--workers", "0"], capsys)
     assert code == 2 and "--workers" in err
+    code, _, err = run(["train", "camera-covariance", "--scenes", "20000"], capsys)
+    assert code == 2 and "scene block" in err
     code, _, err = run(["train", "camera-covariance", "--out", str(tmp_path / "no" / "c.json")],
                        capsys)
     assert code == 2 and "no such directory" in err
