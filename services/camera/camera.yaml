@@ -34,7 +34,15 @@
 # `forksight train camera-offset`); null = the filter files' own regressors.
 # covariance_model: the σ scale of each frame class refitted on the deployed pipeline
 # (services/camera/covariance_fit.py, `forksight train camera-covariance`); null = the
-# filter files' scales.
+# filter files' scales. Refitted in the twelfth round on 13,000 calibration scenes (10,000 in
+# the evaluation's mix + 3,000 dark; 12,304 faces) instead of 4,000.
+# ground_model: the ground-plane check (services/camera/ground.py, twelfth round): a box
+# whose height does not match the height its centre row implies for a pallet face on the
+# floor (camera 0.50 m over the floor, pitched 10° down: the simulator rig) is rejected;
+# limits −0.273 / +0.238 in log height around the median of 3,991 faces over the operating
+# range (1–6 m, ±30°; 0 outside), widened by 2 × 0.2° pitch uncertainty propagated to each
+# box (`forksight train camera-ground`). null = off (pallets on racks or on other
+# pallets); refit for another mounting.
 image_width: 1024
 image_height: 768
 camera_name: camera
@@ -93,6 +101,7 @@ pallet_detector:
   verifier_floor: 0.0
   offset_model: models/camera_offset.npz
   covariance_model: models/camera_covariance.json
+  ground_model: models/camera_ground.json
   low_light_model: null
   low_light_mean: 36.0
   low_light_blur: 3.0

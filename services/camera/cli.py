@@ -13,6 +13,7 @@ import yaml
 from forksight.errors import InputError
 
 DEFAULT_CAMERA_YAML = Path(__file__).resolve().parent / "camera.yaml"
+GROUND_SEED_BASE = 264_000  # ground-check calibration scenes 264000 + i (1–6 m, ±30°)
 
 
 def load_camera_config(path: str | Path) -> tuple[Any, Any]:
@@ -38,10 +39,18 @@ def load_camera_config(path: str | Path) -> tuple[Any, Any]:
         cfg.model = str((p.parent / cfg.model).resolve())
     # file paths relative to the YAML
     for k in ("backlight_model", "low_light_model", "verifier_model", "covariance_model",
-              "offset_model"):
+              "offset_model", "ground_model"):
         v = getattr(cfg, k)
         if v is not None and not Path(v).is_absolute():
             setattr(cfg, k, str((p.parent / v).resolve()))
+    if cfg.ground_model is not None:  # its rows must be this camera's
+        from services.camera.ground import load as load_ground
+
+        g = load_ground(cfg.ground_model).geometry
+        if abs(g.fy - intr.K[1, 1]) > 0.5 or abs(g.cy - intr.K[1, 2]) > 0.5:
+            raise InputError(f"{p}: ground_model {Path(cfg.ground_model).name} was fitted for "
+                             f"f_y {g.fy:.2f}, c_y {g.cy:.2f}; this camera has "
+                             f"{intr.K[1, 1]:.2f}, {intr.K[1, 2]:.2f}")
     return intr, cfg
 
 
@@ -505,6 +514,7 @@ def train_camera_covariance(
     (services/camera/covariance_fit.py)."""
     import time
 
+    import numpy as np
     from rich.console import Console
 
     from forksight.uncertainty import nees_band
@@ -534,6 +544,11 @@ def train_camera_covariance(
         rows = faces.collect(det.to_dict(), job_list, workers, con.print)
         if rows_path is not None:
             rows_path.write_text(json.dumps(rows))
+    if idf.ground is not None:  # kept rows of a pipeline without it: what it would accept
+        n = len(rows)
+        rows = [r for r, ok in zip(rows, idf.ground.consistent(
+            np.array([r["bbox"] for r in rows])), strict=True) if ok]
+        con.print(f"ground check: {n - len(rows)} of {n} faces not on the floor, left out")
     try:
         model = CF.fit(rows, idf.cov_floor, min_faces)
         even = CF.fit([r for r in rows if r["seed"] % 2 == 0], idf.cov_floor, min_faces)
@@ -652,6 +667,86 @@ def train_camera_offset(
     sys.stdout.write(json.dumps(meta, indent=2) + "\n")
 
 
+def train_camera_ground(
+    out: Path = typer.Option(Path("services/camera/models/camera_ground.json"), "--out",
+                             help="Ground-check file to write."),
+    camera: Path = typer.Option(DEFAULT_CAMERA_YAML, "--camera",
+                                help="Camera YAML (its intrinsics and detector)."),
+    scenes: int = typer.Option(4000, "--scenes", help="Pallet scenes in the evaluation's mix "
+                               "of light over the detector's operating range, 1–6 m, ±30° "
+                               f"(seeds {GROUND_SEED_BASE}+)."),
+    workers: int = typer.Option(2, "--workers", help="Processes rendering and detecting."),
+    rows_path: Path | None = typer.Option(None, "--rows", help="Keep the matched-face rows "
+                                          "here (re-used when present)."),
+    pitch_std: float = typer.Option(0.2, "--pitch-std-deg", help="1σ pitch uncertainty of the "
+                                    "mount, degrees (default: the simulated fleet's spread, "
+                                    "services/fusion/qualify.py MOUNT_SIGMA)."),
+    profile: str = typer.Option("epal", "--profile", help="Pallet profile: its face height."),
+    height: float | None = typer.Option(None, "--camera-height", help="Optical centre above "
+                                        "the floor, m (default: the simulator rig's)."),
+    pitch: float | None = typer.Option(None, "--pitch-deg", help="Optical axis below the "
+                                       "horizontal, degrees (default: the rig's)."),
+    keep: float = typer.Option(0.999, "--keep", help="Central share of calibration faces "
+                               "inside the limits, before the margin."),
+    margin: float = typer.Option(0.05, "--margin", help="Added to each limit on ρ − ρ₀."),
+) -> None:
+    """Fit the ground-plane consistency check on the deployed pipeline's accepted faces
+    (services/camera/ground.py)."""
+    import numpy as np
+    from rich.console import Console
+
+    from forksight.profiles import pallet_profile, pallet_profiles
+    from forksight.sim.rig import Rig
+    from services.camera import covariance_fit as CF
+    from services.camera import faces
+    from services.camera import ground as G
+
+    if profile not in pallet_profiles():
+        raise InputError(f"--profile {profile!r}: known {', '.join(sorted(pallet_profiles()))}")
+    if not 0.5 <= keep <= 1.0 or margin < 0 or workers < 1 or pitch_std < 0 or scenes < 30:
+        raise InputError("--keep in 0.5–1, --margin ≥ 0, --workers ≥ 1, --pitch-std-deg ≥ 0, "
+                         "--scenes ≥ 30")
+    if not out.parent.is_dir():
+        raise InputError(f"--out: no such directory {out.parent}")
+    con = Console(stderr=True)
+    intr, det = load_camera_config(camera)
+    det.roi, det.ground_model = None, None
+    rig = Rig()
+    geo = G.FloorGeometry(float(rig.camera_xyzrpy[2] if height is None else height),
+                          float(rig.camera_xyzrpy[4] if pitch is None else np.radians(pitch)),
+                          float(intr.K[1, 1]), float(intr.K[1, 2]))
+    if rows_path is not None and rows_path.is_file():
+        rows = json.loads(rows_path.read_text())
+        con.print(f"{len(rows)} matched faces from {rows_path}")
+    else:
+        try:
+            job_list = faces.jobs([("wide", GROUND_SEED_BASE, scenes)])
+        except ValueError as exc:
+            raise InputError(str(exc)) from exc
+        con.print(f"[bold]ground check[/]: {scenes} pallet scenes over 1–6 m, ±30° (seeds "
+                  f"{GROUND_SEED_BASE}+), {workers} workers")
+        rows = faces.collect(det.to_dict(), job_list, workers, con.print)
+        if rows_path is not None:
+            rows_path.write_text(json.dumps(rows))
+    try:
+        chk, stats = G.fit(np.array([r["bbox"] for r in rows]), geo,
+                           pallet_profile(profile).height, keep, margin,
+                           float(np.radians(pitch_std)))
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    ok = chk.consistent(np.array([r["bbox"] for r in rows]))
+    stats["rejected_by_class"] = {c: [int((~ok & m).sum()), int(m.sum())] for c in
+                                  CF.FRAME_CLASSES if (m := np.array(
+                                      [r["cls"] == c for r in rows])).any()}
+    stats.update(profile=profile, rows=len(rows), models=_model_names(det))
+    G.save(chk, out, {"fit": stats})
+    con.print(f"wrote {out}: ρ₀ {chk.center:+.3f}, limits {chk.low:+.3f} / {chk.high:+.3f} "
+              f"+ {chk.k_pitch:g}·{pitch_std:g}° pitch (robust σ "
+              f"{stats['robust_sigma']:.3f}); {stats['rejected_faces']} of {len(rows)} "
+              "calibration faces outside")
+    sys.stdout.write(json.dumps({**chk.to_dict(), "fit": stats}, indent=2) + "\n")
+
+
 def register(groups: dict[str, typer.Typer], root: typer.Typer) -> None:
     groups["identify"].command("camera")(identify_camera)
     groups["train"].command("camera")(train_camera)
@@ -659,4 +754,5 @@ def register(groups: dict[str, typer.Typer], root: typer.Typer) -> None:
     groups["train"].command("camera-verifier")(train_camera_verifier)
     groups["train"].command("camera-covariance")(train_camera_covariance)
     groups["train"].command("camera-offset")(train_camera_offset)
+    groups["train"].command("camera-ground")(train_camera_ground)
     groups["eval"].command("camera")(eval_camera)

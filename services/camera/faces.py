@@ -20,7 +20,10 @@ from services.camera.pool import parallel_map
 from services.camera.verifier import frame_class
 
 # scene kinds → (low light, backlight) shares of the draw
-SHARES = {"env": (0.15, 0.15), "dark": (1.0, 0.0), "backlit": (0.0, 1.0)}
+SHARES = {"env": (0.15, 0.15), "dark": (1.0, 0.0), "backlit": (0.0, 1.0), "wide": (0.15, 0.15)}
+# … and their envelope (distance m, yaw °), drawn and counted: the evaluation's (thesis)
+# one, or the detector's whole operating range (the ground check must hold over all of it)
+WIDE = ((1.0, 6.0), (-30.0, 30.0))
 MAX_SCENES = 10_000  # per kind and seed block
 
 _STATE: dict[str, Any] = {}
@@ -42,7 +45,7 @@ def _rows(job: tuple[str, int]) -> list[dict[str, Any]]:
 
     kind, seed = job
     idf, want = _STATE["idf"], _STATE["windows"]
-    ecfg = EvalConfig()
+    ecfg = EvalConfig(distance=WIDE[0], yaw_deg=WIDE[1]) if kind == "wide" else EvalConfig()
     window, truths, _ = render_window(seed, False, ecfg.distance, ecfg.yaw_deg, SHARES[kind],
                                       burst=int(idf.config.burst_frames))
     out, _, _ = identify_window(idf, window, debug=want)

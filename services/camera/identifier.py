@@ -18,6 +18,8 @@ from forksight.messages import CameraIdentification
 from services.camera.correction import PeakCorrection
 from services.camera.covariance_fit import load as load_covariance
 from services.camera.gate import BacklightGate, FrameGate
+from services.camera.ground import GroundCheck
+from services.camera.ground import load as load_ground
 from services.camera.hog import (
     denoise_by_noise,
     denoise_low_light,
@@ -130,6 +132,10 @@ class DetectorConfig:
     # Appearance offset regressors fitted per frame class on the deployed pipeline
     # (offset_fit.py; None = the filter files' own, offset.py). Needs offset_regressor.
     offset_model: str | None = None
+    # Ground-plane consistency (ground.py; None = off): a detection whose box size does not
+    # match the size its floor row implies for a pallet standing on the floor is rejected
+    # before eq. 3.1–3.3. The file carries the camera's height, pitch, f_y and c_y.
+    ground_model: str | None = None
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "pallet_detector") -> DetectorConfig:
@@ -176,9 +182,12 @@ class CameraIdentifier:
     verifier: Verifier | None = field(default=None, init=False, repr=False)
     covariance: dict[str, Any] | None = field(default=None, init=False, repr=False)
     offsets: dict[str, OffsetRegressor] = field(default_factory=dict, init=False, repr=False)
+    ground: GroundCheck | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         c = self.config
+        if c.ground_model is not None:
+            self.ground = load_ground(c.ground_model)
         if c.covariance_model is not None:
             self.covariance = load_covariance(c.covariance_model)
         if c.offset_model is not None:
@@ -482,10 +491,15 @@ class CameraIdentifier:
         for det in dets:
             win = self.window(planes[det.level], det) if (
                 reg is not None or debug or ver is not None) else None
-            reason = None  # rejected before eq. 3.1–3.3 run (verifier on)
-            if ver is not None and overlaps_min(det.bbox, kept, self.config.nms_overlap):
+            reason = None  # rejected before eq. 3.1–3.3 run (ground check, verifier)
+            if self.ground is not None:  # ground.py: the size its floor row implies
+                u0, v0, u1, v1 = det.bbox
+                reason = self.ground.reason((u0, v0 + v_off, u1, v1 + v_off))
+            if reason is not None or ver is None:
+                pass
+            elif overlaps_min(det.bbox, kept, self.config.nms_overlap):
                 reason = "inside or around a higher-scoring accepted detection"
-            elif ver is not None and self.config.verifier_skip:
+            elif self.config.verifier_skip:
                 lo, hi = shape_bounds(det.score, self.config.max_shift, max_std,
                                       self.max_levels, vcls)
                 bound = ver.upper_bound(win, lo, hi, vcls)

@@ -109,20 +109,33 @@ def test_covariance_fit_cli_bad_input_and_a_fit_from_kept_rows(tmp_path, capsys)
     rng = np.random.default_rng(3)
     std = rng.uniform(3.0, 20.0, size=(300, 2))
     err_px = rng.standard_normal((300, 2)) * np.sqrt((0.3 * std) ** 2 + 0.25)
+    # the deployed ground check (ground.py) keeps a box the floor predicts at 3 m, and
+    # leaves out the same box half as tall: kept rows count as the pipeline would accept them
+    from services.camera.cli import DEFAULT_CAMERA_YAML
+    from services.camera.ground import load as load_ground
+
+    chk = load_ground(DEFAULT_CAMERA_YAML.parent / "models" / "camera_ground.json")
+    g, below = chk.geometry, chk.geometry.camera_height_m - chk.box_center_m
+    top, bot = (float(g.row(3.0, below + k * chk.box_height_m / 2)) for k in (-1, 1))
+    c, h = 0.5 * (top + bot), 0.5 * (bot - top) * np.exp(chk.center)
+    boxes = [[300.0, c - h, 600.0, c + h], [300.0, c - h / 2, 600.0, c + h / 2]]
     rows = [{"kind": "env", "seed": 250_000 + i, "cls": "normal", "err": list(e),
-             "std": list(s), "size": [300.0, 55.0], "score": 1.0, "good": True,
-             "distance": 3.0} for i, (e, s) in enumerate(zip(err_px, std, strict=True))]
+             "std": list(s), "size": [300.0, 55.0], "bbox": boxes[i % 5 == 0],
+             "score": 1.0, "good": True, "distance": 3.0}
+            for i, (e, s) in enumerate(zip(err_px, std, strict=True))]
     kept = tmp_path / "rows.json"
     kept.write_text(json.dumps(rows))
     out = tmp_path / "cov.json"
-    code, stdout, _ = run(["train", "camera-covariance", "--rows", str(kept), "--out", str(out)],
-                          capsys)
+    code, stdout, err = run(["train", "camera-covariance", "--rows", str(kept), "--out",
+                             str(out)], capsys)
     assert code == 0
+    assert "60 of 300 faces not on the floor" in " ".join(err.split())
     model = json.loads(out.read_text())
+    assert model["classes"]["normal"]["faces"] == 240
     assert set(model["classes"]) == {"normal"}  # the other classes keep their file scales
     assert abs(model["classes"]["normal"]["scale"][0] - 0.3) < 0.04
     rep = model["fit"]["report"]["normal"]
-    assert rep["faces"] == 300 and rep["odd_scenes"] == 150
+    assert rep["faces"] == 240 and rep["odd_scenes"] == 120
     lo, hi = rep["odd_nees_band_95"]
     assert lo <= rep["odd_nees_fitted_on_even"] <= hi
     assert json.loads(stdout)["classes"] == model["classes"]
