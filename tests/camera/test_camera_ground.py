@@ -200,3 +200,23 @@ def test_train_camera_ground_cli(tmp_path, capsys):
     assert chk.center == pytest.approx(np.log(1.15), abs=0.01)
     assert chk.geometry == g  # the rig's mounting, the camera YAML's f_y and c_y
     assert json.loads(stdout)["fit"]["rejected_by_class"]["normal"][1] == 400
+
+
+def test_the_check_reads_full_frame_rows_under_a_roi(tmp_path, simulated_pallet):
+    """With the floor-band ROI the boxes come back in full-frame rows, and the check must
+    judge those: the pallet is kept with the ROI as without it (a check fed ROI rows would
+    put its box 240 rows too high and reject it)."""
+    img = simulated_pallet(5, 0.0, 2.5)
+    _, det = load_camera_config(DEFAULT_CAMERA_YAML)
+    g = _geometry()
+    f = tmp_path / "g.json"
+    G.save(G.GroundCheck(g, 0.072, 0.144, 0.0, -0.25, 0.25), f)
+    full = CameraIdentifier.load(None, replace(det, ground_model=str(f))).identify(img)
+    roi = CameraIdentifier.load(None, replace(det, ground_model=str(f), roi=(240, 490)))
+    band = roi.identify(img)
+    assert [d.accepted for d in full].count(True) == 1
+    assert [d.accepted for d in band].count(True) == 1
+    b = next(d for d in band if d.accepted).bbox
+    chk = roi.ground
+    assert chk.reason(b) is None  # judged in full-frame rows it stands on the floor …
+    assert chk.reason((b[0], b[1] - 240, b[2], b[3] - 240)) is not None  # … in ROI rows not
