@@ -494,6 +494,32 @@ def _model_names(det: Any, verifier: bool = True) -> dict[str, str | None]:
     return names
 
 
+def _face_rows(rows_path: Path | None, det: Any, blocks: list[tuple[str, int, int]],
+               workers: int, con: Any, what: str, windows: bool = False) -> list[dict[str, Any]]:
+    """The deployed detector's matched-face rows (faces.py) of the scene ``blocks``, or the
+    ones kept in ``rows_path`` (JSON; .npz with ``windows``), which a fresh collection
+    writes when given."""
+    from services.camera import faces
+
+    if rows_path is not None and rows_path.is_file():
+        rows = faces.load_rows(rows_path) if windows else json.loads(rows_path.read_text())
+        con.print(f"{len(rows)} matched faces from {rows_path}")
+        return rows
+    try:
+        job_list = faces.jobs(blocks)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    con.print(f"[bold]{what}[/]: " + ", ".join(f"{n} {k} pallet scenes (seeds {b}+)"
+                                                for k, b, n in blocks) + f", {workers} workers")
+    rows = faces.collect(det.to_dict(), job_list, workers, con.print, windows=windows)
+    if rows_path is not None:
+        if windows:
+            faces.save_rows(rows, rows_path)
+        else:
+            rows_path.write_text(json.dumps(rows))
+    return rows
+
+
 def train_camera_covariance(
     out: Path = typer.Option(Path("services/camera/models/camera_covariance.json"), "--out",
                              help="Covariance file to write."),
@@ -519,7 +545,6 @@ def train_camera_covariance(
 
     from forksight.uncertainty import nees_band
     from services.camera import covariance_fit as CF
-    from services.camera import faces
     from services.camera.identifier import CameraIdentifier
 
     if scenes < 0 or dark < 0 or scenes + dark < 10 or workers < 1 or min_faces < 2:
@@ -531,19 +556,7 @@ def train_camera_covariance(
     det.roi, det.covariance_model = None, None
     idf = CameraIdentifier.load(None, det)  # fails early on a bad model path
     t0 = time.perf_counter()
-    if rows_path is not None and rows_path.is_file():
-        rows = json.loads(rows_path.read_text())
-        con.print(f"{len(rows)} matched faces from {rows_path}")
-    else:
-        con.print(f"[bold]covariance[/]: {scenes} + {dark} dark pallet scenes (seeds "
-                  f"{CF.COVARIANCE_SEED_BASE}+, {CF.COVARIANCE_DARK_BASE}+), {workers} workers")
-        try:
-            job_list = CF.jobs(scenes, dark)
-        except ValueError as exc:
-            raise InputError(str(exc)) from exc
-        rows = faces.collect(det.to_dict(), job_list, workers, con.print)
-        if rows_path is not None:
-            rows_path.write_text(json.dumps(rows))
+    rows = _face_rows(rows_path, det, CF.blocks(scenes, dark), workers, con, "covariance")
     if idf.ground is not None:  # kept rows of a pipeline without it: what it would accept
         n = len(rows)
         rows = [r for r, ok in zip(rows, idf.ground.consistent(
@@ -627,21 +640,14 @@ def train_camera_offset(
     det.roi, det.offset_model = None, None
     idf = CameraIdentifier.load(None, det)  # fails early on a bad model path
     b = OF.OFFSET_SEED_BASES
+    blocks = [("env", b["env"], scenes), ("dark", b["dark"], dark),
+              ("backlit", b["backlit"], backlit)]
     try:
-        job_list = faces.jobs([("env", b["env"], scenes), ("dark", b["dark"], dark),
-                               ("backlit", b["backlit"], backlit)])
+        faces.jobs(blocks)  # bad blocks exit 2 even when the rows are kept
     except ValueError as exc:
         raise InputError(str(exc)) from exc
     t0 = time.perf_counter()
-    if rows_path is not None and rows_path.is_file():
-        rows = faces.load_rows(rows_path)
-        con.print(f"{len(rows)} matched faces from {rows_path}")
-    else:
-        con.print(f"[bold]offset[/]: {scenes} + {dark} dark + {backlit} backlit pallet scenes "
-                  f"(seeds {b['env']}+, {b['dark']}+, {b['backlit']}+), {workers} workers")
-        rows = faces.collect(det.to_dict(), job_list, workers, con.print, windows=True)
-        if rows_path is not None:
-            faces.save_rows(rows, rows_path)
+    rows = _face_rows(rows_path, det, blocks, workers, con, "offset", windows=True)
     t1 = time.perf_counter()
     try:
         even = OF.fit([r for r in rows if r["seed"] % 2 == 0], grouping, kind=descriptor)
@@ -698,7 +704,6 @@ def train_camera_ground(
     from forksight.profiles import pallet_profile, pallet_profiles
     from forksight.sim.rig import Rig
     from services.camera import covariance_fit as CF
-    from services.camera import faces
     from services.camera import ground as G
 
     if profile not in pallet_profiles():
@@ -715,19 +720,8 @@ def train_camera_ground(
     geo = G.FloorGeometry(float(rig.camera_xyzrpy[2] if height is None else height),
                           float(rig.camera_xyzrpy[4] if pitch is None else np.radians(pitch)),
                           float(intr.K[1, 1]), float(intr.K[1, 2]))
-    if rows_path is not None and rows_path.is_file():
-        rows = json.loads(rows_path.read_text())
-        con.print(f"{len(rows)} matched faces from {rows_path}")
-    else:
-        try:
-            job_list = faces.jobs([("wide", GROUND_SEED_BASE, scenes)])
-        except ValueError as exc:
-            raise InputError(str(exc)) from exc
-        con.print(f"[bold]ground check[/]: {scenes} pallet scenes over 1–6 m, ±30° (seeds "
-                  f"{GROUND_SEED_BASE}+), {workers} workers")
-        rows = faces.collect(det.to_dict(), job_list, workers, con.print)
-        if rows_path is not None:
-            rows_path.write_text(json.dumps(rows))
+    rows = _face_rows(rows_path, det, [("wide", GROUND_SEED_BASE, scenes)], workers, con,
+                      "ground check (wide: 1–6 m, ±30°)")
     try:
         chk, stats = G.fit(np.array([r["bbox"] for r in rows]), geo,
                            pallet_profile(profile).height, keep, margin,

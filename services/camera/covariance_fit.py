@@ -34,11 +34,10 @@ MIN_FACES = 30  # a class with fewer matched faces keeps the filter file's scale
 FORMAT = "forksight-camera-covariance/1"
 
 
-def jobs(n_env: int, n_dark: int) -> list[tuple[str, int]]:
-    from services.camera import faces  # the scene machinery, only when collecting
+def blocks(n_env: int, n_dark: int) -> list[tuple[str, int, int]]:
+    """The calibration's scene blocks (faces.jobs): evaluation mix, then all dark."""
+    return [("env", COVARIANCE_SEED_BASE, n_env), ("dark", COVARIANCE_DARK_BASE, n_dark)]
 
-    return faces.jobs([("env", COVARIANCE_SEED_BASE, n_env),
-                       ("dark", COVARIANCE_DARK_BASE, n_dark)])
 
 
 def sigma_scale(err: np.ndarray, std: np.ndarray, floor: float) -> np.ndarray:
