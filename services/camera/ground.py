@@ -111,9 +111,8 @@ class GroundCheck:
         if lo <= r <= hi:
             return None
         h = bbox[3] - bbox[1]
-        pred = h / np.exp(r + self.center) if np.isfinite(r) else 0.0
-        return (f"not on the floor: box {h:.0f} px tall, its floor row predicts "
-                f"{pred * np.exp(self.center):.0f} px")
+        pred = h / np.exp(r) if np.isfinite(r) else 0.0  # a pallet's box there (ρ = ρ₀)
+        return f"not on the floor: box {h:.0f} px tall, its floor row predicts {pred:.0f} px"
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": FORMAT, "geometry": asdict(self.geometry),

@@ -495,16 +495,15 @@ class CameraIdentifier:
             if self.ground is not None:  # ground.py: the size its floor row implies
                 u0, v0, u1, v1 = det.bbox
                 reason = self.ground.reason((u0, v0 + v_off, u1, v1 + v_off))
-            if reason is not None or ver is None:
-                pass
-            elif overlaps_min(det.bbox, kept, self.config.nms_overlap):
-                reason = "inside or around a higher-scoring accepted detection"
-            elif self.config.verifier_skip:
-                lo, hi = shape_bounds(det.score, self.config.max_shift, max_std,
-                                      self.max_levels, vcls)
-                bound = ver.upper_bound(win, lo, hi, vcls)
-                if bound < t_v:  # rejected whatever its map
-                    reason = f"verifier score ≤ {bound:.2f} < {t_v:.2f} ({vcls})"
+            if reason is None and ver is not None:
+                if overlaps_min(det.bbox, kept, self.config.nms_overlap):
+                    reason = "inside or around a higher-scoring accepted detection"
+                elif self.config.verifier_skip:
+                    lo, hi = shape_bounds(det.score, self.config.max_shift, max_std,
+                                          self.max_levels, vcls)
+                    bound = ver.upper_bound(win, lo, hi, vcls)
+                    if bound < t_v:  # rejected whatever its map
+                        reason = f"verifier score ≤ {bound:.2f} < {t_v:.2f} ({vcls})"
             if reason is not None:
                 u0, v0, u1, v1 = det.bbox
                 peak, std, n_lev = (0.5 * (u0 + u1), 0.5 * (v0 + v1)), (u1 - u0, v1 - v0), 0
