@@ -43,6 +43,11 @@
 # range (1–6 m, ±30°; 0 outside), widened by 2 × 0.2° pitch uncertainty propagated to each
 # box (`forksight train camera-ground`). null = off (pallets on racks or on other
 # pallets); refit for another mounting.
+# openings_model: the fork-pocket check (services/camera/openings.py, thirteenth round): a
+# box whose pocket band (15–55 % of its height from the bottom) shows no contrast between
+# blocks and openings is a solid face (a plank stack's sleeper), not a pallet; per frame
+# class the minimum Michelson contrast sits under every one of 8,127 calibration faces
+# (1–6 m, ±30°, dark and backlit blocks; `forksight train camera-openings`). null = off.
 image_width: 1024
 image_height: 768
 camera_name: camera
@@ -102,6 +107,7 @@ pallet_detector:
   offset_model: models/camera_offset.npz
   covariance_model: models/camera_covariance.json
   ground_model: models/camera_ground.json
+  openings_model: models/camera_openings.json
   low_light_model: null
   low_light_mean: 36.0
   low_light_blur: 3.0

@@ -14,6 +14,7 @@ from forksight.errors import InputError
 
 DEFAULT_CAMERA_YAML = Path(__file__).resolve().parent / "camera.yaml"
 GROUND_SEED_BASE = 264_000  # ground-check calibration scenes 264000 + i (1–6 m, ±30°)
+OPENINGS_BACKLIT_BASE = 268_000  # openings calibration: backlit pallet scenes 268000 + i
 
 
 def load_camera_config(path: str | Path) -> tuple[Any, Any]:
@@ -39,7 +40,7 @@ def load_camera_config(path: str | Path) -> tuple[Any, Any]:
         cfg.model = str((p.parent / cfg.model).resolve())
     # file paths relative to the YAML
     for k in ("backlight_model", "low_light_model", "verifier_model", "covariance_model",
-              "offset_model", "ground_model"):
+              "offset_model", "ground_model", "openings_model"):
         v = getattr(cfg, k)
         if v is not None and not Path(v).is_absolute():
             setattr(cfg, k, str((p.parent / v).resolve()))
@@ -562,6 +563,10 @@ def train_camera_covariance(
         rows = [r for r, ok in zip(rows, idf.ground.consistent(
             np.array([r["bbox"] for r in rows])), strict=True) if ok]
         con.print(f"ground check: {n - len(rows)} of {n} faces not on the floor, left out")
+    if idf.openings is not None and all("openings" in r for r in rows):  # … and openings.py
+        n = len(rows)
+        rows = [r for r in rows if idf.openings.reason(r["openings"], r["cls"]) is None]
+        con.print(f"openings check: {n - len(rows)} of {n} faces without pockets, left out")
     try:
         model = CF.fit(rows, idf.cov_floor, min_faces)
         even = CF.fit([r for r in rows if r["seed"] % 2 == 0], idf.cov_floor, min_faces)
@@ -741,6 +746,62 @@ def train_camera_ground(
     sys.stdout.write(json.dumps({**chk.to_dict(), "fit": stats}, indent=2) + "\n")
 
 
+def train_camera_openings(
+    out: Path = typer.Option(Path("services/camera/models/camera_openings.json"), "--out",
+                             help="Openings file to write."),
+    camera: Path = typer.Option(DEFAULT_CAMERA_YAML, "--camera",
+                                help="Camera YAML (its detector)."),
+    wide: int = typer.Option(4000, "--wide", help="Pallet scenes in the evaluation's mix of "
+                             f"light over 1–6 m, ±30° (seeds {GROUND_SEED_BASE}+)."),
+    dark: int = typer.Option(3000, "--dark", help="Pallet scenes drawn all dark (seeds "
+                             "260000+, the covariance's)."),
+    backlit: int = typer.Option(1500, "--backlit", help="Pallet scenes drawn all backlit "
+                                f"(seeds {OPENINGS_BACKLIT_BASE}+)."),
+    workers: int = typer.Option(2, "--workers", help="Processes rendering and detecting."),
+    rows_path: Path | None = typer.Option(None, "--rows", help="Keep the matched-face rows "
+                                          "here (re-used when present)."),
+    p_reject: float = typer.Option(1e-4, "--p-reject", help="Share of a class's pallet faces "
+                                   "the log-normal tail may put under its limit."),
+    margin: float = typer.Option(0.1, "--margin", help="A limit stays ≤ (1 − margin) × the "
+                                 "class's lowest calibration face."),
+) -> None:
+    """Fit the fork-pocket openings check on the deployed pipeline's matched faces
+    (services/camera/openings.py)."""
+    import numpy as np
+    from rich.console import Console
+
+    from services.camera import covariance_fit as CF
+    from services.camera import openings as O
+
+    if not 0 < p_reject < 0.1 or not 0 <= margin < 1 or workers < 1 or min(
+            wide, dark, backlit) < 0:
+        raise InputError("--p-reject in (0, 0.1), --margin in [0, 1), --workers ≥ 1, scene "
+                         "counts ≥ 0")
+    if not out.parent.is_dir():
+        raise InputError(f"--out: no such directory {out.parent}")
+    con = Console(stderr=True)
+    _, det = load_camera_config(camera)
+    # every face the detector finds (the ground check too, whose rejections it would hide)
+    det.roi, det.ground_model, det.openings_model = None, None, None
+    blocks = [("wide", GROUND_SEED_BASE, wide), ("dark", CF.COVARIANCE_DARK_BASE, dark),
+              ("backlit", OPENINGS_BACKLIT_BASE, backlit)]
+    rows = _face_rows(rows_path, det, blocks, workers, con, "openings check")
+    if (n := sum("openings" not in r for r in rows)):
+        raise InputError(f"--rows {rows_path}: {n} face rows without an 'openings' value "
+                         "(kept before openings.py); collect them again")
+    try:
+        chk, stats = O.fit(np.array([r["openings"] for r in rows], float),
+                           np.array([r["cls"] for r in rows]), p_reject, margin)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    stats.update(rows=len(rows), models=_model_names(det),
+                 scenes={k: n for k, _, n in blocks}, seed_bases={k: b for k, b, _ in blocks})
+    O.save(chk, out, {"fit": stats})
+    con.print(f"wrote {out}: limits " + ", ".join(f"{k} {v:.3f}" for k, v in chk.limits.items())
+              + f"; {stats['rejected_faces']} of {len(rows)} calibration faces under them")
+    sys.stdout.write(json.dumps({**chk.to_dict(), "fit": stats}, indent=2) + "\n")
+
+
 def register(groups: dict[str, typer.Typer], root: typer.Typer) -> None:
     groups["identify"].command("camera")(identify_camera)
     groups["train"].command("camera")(train_camera)
@@ -749,4 +810,5 @@ def register(groups: dict[str, typer.Typer], root: typer.Typer) -> None:
     groups["train"].command("camera-covariance")(train_camera_covariance)
     groups["train"].command("camera-offset")(train_camera_offset)
     groups["train"].command("camera-ground")(train_camera_ground)
+    groups["train"].command("camera-openings")(train_camera_openings)
     groups["eval"].command("camera")(eval_camera)

@@ -61,6 +61,7 @@ def _rows(job: tuple[str, int]) -> list[dict[str, Any]]:
              "err": [float(v) for v in f.error], "std": [float(v) for v in g["std"]],
              "size": [float(b[2] - b[0]), float(b[3] - b[1])], "bbox": [float(v) for v in b],
              "score": float(f.match.score), "good": bool(f.good),
+             "openings": float(g["openings"]),
              "distance": float(f.truth.distance),
              "yaw_deg": float(np.degrees(f.truth.yaw))}
         if want:

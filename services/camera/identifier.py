@@ -33,6 +33,8 @@ from services.camera.hog import (
 from services.camera.model import RootFilter, score_planes_max
 from services.camera.offset import OffsetRegressor, peak_shift
 from services.camera.offset_fit import load as load_offsets
+from services.camera.openings import OpeningsCheck, opening_contrast
+from services.camera.openings import load as load_openings
 from services.camera.scoremap import (
     Detection,
     check_detection,
@@ -136,6 +138,10 @@ class DetectorConfig:
     # match the size its floor row implies for a pallet standing on the floor is rejected
     # before eq. 3.1–3.3. The file carries the camera's height, pitch, f_y and c_y.
     ground_model: str | None = None
+    # Fork-pocket openings (openings.py; None = off): a detection whose pocket band shows no
+    # contrast between blocks and openings (a solid face: a plank stack's sleeper) is
+    # rejected before eq. 3.1–3.3. The file carries a minimum contrast per frame class.
+    openings_model: str | None = None
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "pallet_detector") -> DetectorConfig:
@@ -183,9 +189,12 @@ class CameraIdentifier:
     covariance: dict[str, Any] | None = field(default=None, init=False, repr=False)
     offsets: dict[str, OffsetRegressor] = field(default_factory=dict, init=False, repr=False)
     ground: GroundCheck | None = field(default=None, init=False, repr=False)
+    openings: OpeningsCheck | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         c = self.config
+        if c.openings_model is not None:
+            self.openings = load_openings(c.openings_model)
         if c.ground_model is not None:
             self.ground = load_ground(c.ground_model)
         if c.covariance_model is not None:
@@ -495,6 +504,10 @@ class CameraIdentifier:
             if self.ground is not None:  # ground.py: the size its floor row implies
                 u0, v0, u1, v1 = det.bbox
                 reason = self.ground.reason((u0, v0 + v_off, u1, v1 + v_off))
+            opening = (self.openings.value(gray, det.bbox) if self.openings is not None
+                       else opening_contrast(gray, det.bbox))
+            if reason is None and self.openings is not None:  # openings.py: fork pockets
+                reason = self.openings.reason(opening, vcls)
             if reason is None and ver is not None:
                 if overlaps_min(det.bbox, kept, self.config.nms_overlap):
                     reason = "inside or around a higher-scoring accepted detection"
@@ -538,6 +551,7 @@ class CameraIdentifier:
             dbg = {"raw_peak": raw_peak, "std": std, "levels": n_lev, "scale": det.scale,
                    "offset_px": du, "filter": "main", "low_light": low, "frames": frames,
                    "verifier": v_score, "frame_class": vcls}
+            dbg["openings"] = opening
             if debug:
                 dbg["window"] = win
             out.append((ident, dbg))

@@ -110,6 +110,7 @@ def _candidates(job: tuple[str, int, bool]) -> tuple[list[np.ndarray], list[dict
         rows.append({"kind": kind, "seed": seed, "neg": no_pallets, "cls": cls,
                      "face": face, "bbox": [float(v) for v in d.bbox],
                      "score": d.score, "shape_ok": shape_ok, "iou": iou,
+                     "openings": float(g["openings"]),
                      "err": None if t is None else float(np.hypot(
                          d.peak[0] - t.face_center_px[0], d.peak[1] - t.face_center_px[1]))})
     return X, rows

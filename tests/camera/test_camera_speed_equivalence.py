@@ -36,7 +36,8 @@ GOLDEN_SETTINGS = {"low_light_blur": 2.0, "low_light_mean": 36.0, "per_octave": 
                    "max_ellipse": 0.5, "nms_overlap": 0.5, "offset_regressor": False,
                    "backlight_model": None, "low_light_model": None,
                    "verifier_model": None, "verifier_floor": None, "offset_model": None,
-                   "covariance_model": None, "ground_model": None}  # one filter, as recorded
+                   "covariance_model": None, "ground_model": None,
+                   "openings_model": None}  # one filter, as recorded
 
 
 @pytest.fixture(scope="module")
