@@ -45,6 +45,6 @@ qualify-fusion: $(STAMP)
 # held-out camera evaluation on the committed model (~7 min; the reported fresh seed)
 qualify-camera: $(STAMP)
 	@mkdir -p $(QUAL)
-	$(ONE_CORE) $(VENV)/bin/forksight eval camera --seed 1150000 --positives 200 --negatives 1000 \
+	$(ONE_CORE) $(VENV)/bin/forksight eval camera --seed 1290000 --positives 200 --negatives 1000 \
 	  --json $(QUAL)/camera.json --markdown $(QUAL)/camera_table.md \
 	  --draw-dir $(QUAL)/camera_examples
