@@ -18,14 +18,13 @@ evaluation seeds).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from forksight.errors import InputError
+from services.camera import fitted_file
 from services.camera.verifier import FRAME_CLASSES
 
 COVARIANCE_SEED_BASE = 250_000  # evaluation-mix pallet scenes 250000 + i
@@ -106,18 +105,12 @@ def file_scales(idf: Any) -> Callable[[str], tuple[float, float]]:
 
 
 def save(model: dict[str, Any], path: str | Path) -> None:
-    Path(path).write_text(json.dumps(model, indent=1) + "\n")
+    fitted_file.write(model, path)
 
 
 def load(path: str | Path) -> dict[str, Any]:
     """A covariance file, checked: its format, known classes, positive scales."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: no such camera covariance file")
-    try:
-        m = json.loads(p.read_text())
-        if m.get("format") != FORMAT:
-            raise ValueError(f"format {m.get('format')!r}, expected {FORMAT!r}")
+    with fitted_file.read(path, FORMAT, "covariance") as m:
         floor = float(m["floor_px"])
         for c, v in m["classes"].items():
             if c not in FRAME_CLASSES:
@@ -127,6 +120,4 @@ def load(path: str | Path) -> dict[str, Any]:
                 raise ValueError(f"{c}: scale must be two positive numbers")
         if floor < 0:
             raise ValueError("floor_px < 0")
-    except (ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise InputError(f"{p}: not a camera covariance file ({exc})") from exc
     return m

@@ -24,14 +24,13 @@ depends on (D, d) only (no roll modelled).
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from forksight.errors import InputError
+from services.camera import fitted_file
 
 FORMAT = "forksight-camera-ground/1"
 
@@ -168,19 +167,13 @@ def fit(bboxes: np.ndarray, geometry: FloorGeometry, face_height_m: float,
 
 
 def save(chk: GroundCheck, path: str | Path, extra: dict[str, Any] | None = None) -> None:
-    Path(path).write_text(json.dumps({**chk.to_dict(), **(extra or {})}, indent=1) + "\n")
+    fitted_file.write({**chk.to_dict(), **(extra or {})}, path)
 
 
 def load(path: str | Path) -> GroundCheck:
     """A ground-check file, checked: its format, a pitch and height that see the floor,
     positive box height and limit."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: no such camera ground-check file")
-    try:
-        m = json.loads(p.read_text())
-        if m.get("format") != FORMAT:
-            raise ValueError(f"format {m.get('format')!r}, expected {FORMAT!r}")
+    with fitted_file.read(path, FORMAT, "ground-check") as m:
         g = FloorGeometry(**{k: float(m["geometry"][k]) for k in (
             "camera_height_m", "pitch_rad", "fy", "cy")})
         chk = GroundCheck(g, float(m["box_center_m"]), float(m["box_height_m"]),
@@ -190,6 +183,4 @@ def load(path: str | Path) -> GroundCheck:
             raise ValueError("camera height and f_y must be > 0, pitch in (−0.5, 1.5) rad")
         if chk.box_height_m <= 0 or not chk.low < 0 < chk.high or chk.pitch_std_rad < 0:
             raise ValueError("box_height_m > 0, low < 0 < high and pitch_std_rad ≥ 0 needed")
-    except (ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise InputError(f"{p}: not a camera ground-check file ({exc})") from exc
     return chk

@@ -18,7 +18,6 @@ limit, fitted on calibration faces only (``fit``).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,7 +26,7 @@ import cv2
 import numpy as np
 from scipy.stats import norm
 
-from forksight.errors import InputError
+from services.camera import fitted_file
 from services.camera.verifier import FRAME_CLASSES
 
 # rows 15–55 % of the box from its bottom: inside the pockets (0–69 %) with room for a box
@@ -138,19 +137,13 @@ def fit(values: np.ndarray, classes: np.ndarray, p_reject: float = P_REJECT,
 
 
 def save(chk: OpeningsCheck, path: str | Path, extra: dict[str, Any] | None = None) -> None:
-    Path(path).write_text(json.dumps({**chk.to_dict(), **(extra or {})}, indent=1) + "\n")
+    fitted_file.write({**chk.to_dict(), **(extra or {})}, path)
 
 
 def load(path: str | Path) -> OpeningsCheck:
     """An openings file, checked: its format, limits in [0, 1) for known frame classes, a
     band inside the box."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: no such camera openings file")
-    try:
-        m = json.loads(p.read_text())
-        if m.get("format") != FORMAT:
-            raise ValueError(f"format {m.get('format')!r}, expected {FORMAT!r}")
+    with fitted_file.read(path, FORMAT, "openings") as m:
         lim = {str(k): float(v) for k, v in m["limits"].items()}
         band = (float(m["band"][0]), float(m["band"][1]))
         q = (float(m["quantiles"][0]), float(m["quantiles"][1]))
@@ -161,6 +154,4 @@ def load(path: str | Path) -> OpeningsCheck:
                 and 0 <= q[0] < q[1] <= 1):
             raise ValueError("band 0 ≤ a < b ≤ 1, inner in (0, 1], columns ≥ 4, quantiles "
                              "0 ≤ lo < hi ≤ 1 needed")
-    except (ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
-        raise InputError(f"{p}: not a camera openings file ({exc})") from exc
     return chk
