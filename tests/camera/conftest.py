@@ -65,3 +65,17 @@ def _simulated_pallet(seed: int, yaw_deg: float = 0.0, distance: float = 2.5) ->
 def simulated_pallet():
     """``simulated_pallet(seed, yaw_deg=0, distance=2.5)`` → the rendered BGR image."""
     return _simulated_pallet
+
+
+@pytest.fixture
+def cli(capsys):
+    """``cli(argv)`` → (exit code, stdout, stderr) of the forksight CLI."""
+    from forksight.cli.main import main
+
+    def run(argv: list[str]) -> tuple[int, str, str]:
+        with pytest.raises(SystemExit) as ex:
+            main(argv)
+        out, err = capsys.readouterr()
+        return int(ex.value.code or 0), out, err
+
+    return run

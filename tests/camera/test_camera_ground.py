@@ -174,27 +174,19 @@ def test_camera_yaml_refuses_a_ground_file_of_another_camera(tmp_path):
         load_camera_config(y)
 
 
-def test_train_camera_ground_cli(tmp_path, capsys):
+def test_train_camera_ground_cli(tmp_path, cli):
     """Bad input exits 2 with one line; kept face rows (the covariance's --rows) are fitted
     without rendering a scene, and the file the command writes loads."""
-    from forksight.cli.main import main
-
-    def run(argv: list[str]) -> tuple[int, str, str]:
-        with pytest.raises(SystemExit) as ex:
-            main(argv)
-        out, err = capsys.readouterr()
-        return int(ex.value.code or 0), out, err
-
     for argv, msg in ((["--profile", "nope"], "--profile"), (["--keep", "0.2"], "--keep"),
                       (["--out", str(tmp_path / "no" / "g.json")], "no such directory")):
-        code, _, err = run(["train", "camera-ground", *argv])
+        code, _, err = cli(["train", "camera-ground", *argv])
         assert code == 2 and msg in err and err.strip().count("\n") == 0
     g = _geometry()
     b = _floor_boxes(g, np.random.default_rng(9), 400, 0.072, 0.144 * 1.15, 0.03)
     rows = tmp_path / "rows.json"
     rows.write_text(json.dumps([{"cls": "normal", "bbox": list(map(float, x))} for x in b]))
     out = tmp_path / "g.json"
-    code, stdout, _ = run(["train", "camera-ground", "--rows", str(rows), "--out", str(out)])
+    code, stdout, _ = cli(["train", "camera-ground", "--rows", str(rows), "--out", str(out)])
     assert code == 0
     chk = G.load(out)
     assert chk.center == pytest.approx(np.log(1.15), abs=0.01)

@@ -115,20 +115,12 @@ def test_the_identifier_rejects_a_pallet_only_when_the_limit_says_so(tmp_path,
     assert any((d.reason or "").startswith("no fork pockets") for d in bad)
 
 
-def test_train_camera_openings_cli(tmp_path, capsys):
+def test_train_camera_openings_cli(tmp_path, cli):
     """Bad input exits 2 with one line; kept face rows are fitted without rendering a scene,
     and the file the command writes loads and keeps every row it was fitted on."""
-    from forksight.cli.main import main
-
-    def run(argv: list[str]) -> tuple[int, str, str]:
-        with pytest.raises(SystemExit) as ex:
-            main(argv)
-        out, err = capsys.readouterr()
-        return int(ex.value.code or 0), out, err
-
     for argv, msg in ((["--p-reject", "0.5"], "--p-reject"), (["--margin", "1.5"], "--margin"),
                       (["--out", str(tmp_path / "no" / "o.json")], "no such directory")):
-        code, _, err = run(["train", "camera-openings", *argv])
+        code, _, err = cli(["train", "camera-openings", *argv])
         assert code == 2 and msg in err and err.strip().count("\n") == 0
     rng = np.random.default_rng(4)
     v = np.exp(rng.normal(np.log(0.3), 0.25, 600))
@@ -136,12 +128,12 @@ def test_train_camera_openings_cli(tmp_path, capsys):
     rows.write_text(json.dumps([{"cls": "normal" if i % 3 else "backlight", "openings": float(x)}
                                 for i, x in enumerate(v)]))
     (tmp_path / "bad.json").write_text(json.dumps([{"cls": "normal"}] * 60))
-    code, _, err = run(["train", "camera-openings", "--rows", str(tmp_path / "bad.json"),
+    code, _, err = cli(["train", "camera-openings", "--rows", str(tmp_path / "bad.json"),
                         "--out", str(tmp_path / "o.json")])
     last = err.strip().splitlines()[-1]  # after the progress line: one error line
     assert code == 2 and "60 face rows without an 'openings' value" in last
     out = tmp_path / "o.json"
-    code, stdout, _ = run(["train", "camera-openings", "--rows", str(rows), "--out", str(out)])
+    code, stdout, _ = cli(["train", "camera-openings", "--rows", str(rows), "--out", str(out)])
     assert code == 0
     chk = O.load(out)
     assert set(chk.limits) == {"normal", "backlight"}
