@@ -130,6 +130,8 @@ class Tally:
     camera_fp: int = 0
     by_dist: dict[str, list[int]] = field(default_factory=dict)  # bin → [n, laser, confirmed]
     true_pair_mhd: list[float] = field(default_factory=list)  # eq. 5.9 of the TRUE pair
+    true_pair_yaw_deg: list[float] = field(default_factory=list)  # … its pallet's |θ|
+    true_pair_env: list[bool] = field(default_factory=list)  # … inside the envelope
     true_min_mhd: list[float] = field(default_factory=list)  # true laser → nearest camera
     false_pair_min_mhd: list[float] = field(default_factory=list)
     false_examples: list[dict[str, Any]] = field(default_factory=list)
@@ -150,6 +152,8 @@ class Tally:
             for i in range(3):
                 acc[i] += v[i]
         self.true_pair_mhd += other.true_pair_mhd
+        self.true_pair_yaw_deg += other.true_pair_yaw_deg
+        self.true_pair_env += other.true_pair_env
         self.true_min_mhd += other.true_min_mhd
         self.false_pair_min_mhd += other.false_pair_min_mhd
         self.false_examples += other.false_examples
@@ -165,6 +169,8 @@ class Tally:
     def summary(self) -> dict[str, Any]:
         q = np.asarray(self.true_min_mhd)
         tp = np.asarray(self.true_pair_mhd)
+        yaw = np.asarray(self.true_pair_yaw_deg)
+        env = np.asarray(self.true_pair_env, bool)
         bins = {k: {"pallets": v[0], "laser_found": v[1], "confirmed": v[2],
                     "confirmed_ratio": v[2] / v[0] if v[0] else None}
                 for k, v in sorted(self.by_dist.items())}
@@ -224,11 +230,12 @@ class Tally:
             # eq. 5.9 between a true laser pallet and the camera identification OF THAT
             # pallet: χ² with 2 dof when every injected error is inside the covariances
             # (median 1.177, 98.89 % below 3)
-            "true_pair_mahalanobis": ({"n": int(tp.size), "median": float(np.median(tp)),
-                                       "p95": float(np.quantile(tp, 0.95)),
-                                       "share_below_3": float(np.mean(tp < 3.0)),
-                                       "mean_d2": float(np.mean(tp**2))}
-                                      if tp.size else None),
+            "true_pair_mahalanobis": _d_stats(tp),
+            # … split by the pallet's |θ| and by the envelope: where the sum is too small
+            "true_pair_mahalanobis_by_yaw": {
+                f"{a}-{b}": _d_stats(tp[(yaw >= a) & (yaw < b)])
+                for a, b in ((0, 15), (15, 22), (22, 30), (30, 90))},
+            "true_pair_mahalanobis_in_envelope": _d_stats(tp[env]),
             "by_distance": bins,
             "false_examples": self.false_examples[:10],
             "missed_given_both": dict(sorted(self.missed_given_both.items())),
@@ -257,6 +264,16 @@ def _match_truth(pose: np.ndarray, truth: np.ndarray, cc: CampaignConfig) -> int
     dth = np.abs(wrap_angle(truth[:, 2] - pose[2]))
     ok = (d < cc.match_pos_m) & (dth < np.deg2rad(cc.match_yaw_deg))
     return int(np.argmin(np.where(ok, d, np.inf))) if ok.any() else -1
+
+
+def _d_stats(tp: np.ndarray) -> dict[str, Any] | None:
+    """Eq. 5.9 distances of true pairs: χ² with 2 dof when every injected error is inside
+    the covariances (median 1.177, 98.89 % below 3, mean d² 2)."""
+    if not tp.size:
+        return None
+    return {"n": int(tp.size), "median": float(np.median(tp)),
+            "p95": float(np.quantile(tp, 0.95)), "share_below_3": float(np.mean(tp < 3.0)),
+            "mean_d2": float(np.mean(tp**2))}
 
 
 def _pair_mhd(f: FusedIdentification, cam: CameraIdentification) -> float | None:
@@ -293,7 +310,12 @@ def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.nd
             cam = true_cams[k] if true_cams is not None else None
             d = _pair_mhd(f, cam) if cam is not None else None
             if d is not None:
+                p = truth[k]
                 t.true_pair_mhd.append(d)
+                t.true_pair_yaw_deg.append(float(abs(np.degrees(p[2]))))
+                t.true_pair_env.append(bool(
+                    cc.envelope_dist[0] <= float(np.hypot(p[0], p[1])) <= cc.envelope_dist[1]
+                    and abs(p[2]) <= np.deg2rad(cc.envelope_yaw_deg)))
         if f.confirmed:
             t.confirmed += 1
             if k < 0:
