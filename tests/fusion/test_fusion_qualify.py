@@ -100,3 +100,23 @@ def test_safety_figures_from_safety_campaign_file(tmp_path):
     got = safety_metrics(doc_dir=tmp_path)
     assert got["p_excess_max"] == -0.001 and got["pick_impact_rate"] == 0.0002
     assert "safety_reason" not in got
+
+
+def test_true_pair_distances_split_by_yaw_and_envelope():
+    """The eq. 5.9 statistic of true pairs per |θ| bin and inside the envelope: each pair
+    lands in its own bin, merged tallies keep the three lists aligned."""
+    from services.fusion.qualify import Tally
+
+    a = Tally(true_pair_mhd=[1.0, 2.0], true_pair_yaw_deg=[5.0, 18.0],
+              true_pair_env=[True, False])
+    b = Tally(true_pair_mhd=[3.0, 0.5], true_pair_yaw_deg=[25.0, 40.0],
+              true_pair_env=[False, True])
+    a.add(b)
+    s = a.summary()
+    by = s["true_pair_mahalanobis_by_yaw"]
+    assert [by[k]["n"] for k in ("0-15", "15-22", "22-30", "30-90")] == [1, 1, 1, 1]
+    assert by["22-30"]["mean_d2"] == pytest.approx(9.0)
+    env = s["true_pair_mahalanobis_in_envelope"]
+    assert env["n"] == 2 and env["mean_d2"] == pytest.approx((1.0 + 0.25) / 2)
+    assert s["true_pair_mahalanobis"]["share_below_3"] == pytest.approx(0.75)
+    assert Tally().summary()["true_pair_mahalanobis_in_envelope"] is None
