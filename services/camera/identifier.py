@@ -500,7 +500,7 @@ class CameraIdentifier:
         for det in dets:
             win = self.window(planes[det.level], det) if (
                 reg is not None or debug or ver is not None) else None
-            reason = None  # rejected before eq. 3.1–3.3 run (ground check, verifier)
+            reason = None  # rejected before eq. 3.1–3.3 run (ground, openings, verifier)
             if self.ground is not None:  # ground.py: the size its floor row implies
                 u0, v0, u1, v1 = det.bbox
                 reason = self.ground.reason((u0, v0 + v_off, u1, v1 + v_off))
@@ -550,8 +550,7 @@ class CameraIdentifier:
             )
             dbg = {"raw_peak": raw_peak, "std": std, "levels": n_lev, "scale": det.scale,
                    "offset_px": du, "filter": "main", "low_light": low, "frames": frames,
-                   "verifier": v_score, "frame_class": vcls}
-            dbg["openings"] = opening
+                   "verifier": v_score, "frame_class": vcls, "openings": opening}
             if debug:
                 dbg["window"] = win
             out.append((ident, dbg))
