@@ -2,7 +2,8 @@
 that neither was fitted on: control seeds 401000+ (inside the control range 200000–499999,
 past the 1,000 clutter scenes `camera_control.py` uses), drawn like the evaluation's.
 
-    .venv/bin/python benchmarks/camera_verifier_clutter.py [--scenes 4000] [--workers 2]
+    .venv/bin/python benchmarks/camera_verifier_clutter.py [--scenes 4000] [--base 401000]
+        [--workers 2]
         [--candidates var/camera_verifier_clutter.npz] [--json OUT.json]
 
 The deployed detector (camera.yaml) runs once at the verifier's proposal score without the
@@ -82,13 +83,14 @@ def compare(c: VF.Candidates, idf: CameraIdentifier) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=4000)
+    ap.add_argument("--base", type=int, default=BASE, help="first clutter seed (401000–499999)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--camera", default=str(DEFAULT_CAMERA_YAML))
     ap.add_argument("--candidates", default="var/camera_verifier_clutter.npz")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
-    if not 1 <= a.scenes <= 99_000:
-        raise SystemExit("--scenes: 1–99000 (control seeds 401000–499999)")
+    if a.scenes < 1 or a.base < BASE or a.base + a.scenes > 500_000:
+        raise SystemExit("--base/--scenes: control seeds 401000–499999 only")
     _, det = load_camera_config(a.camera)
     det.roi = None
     idf = CameraIdentifier.load(None, det)
@@ -100,12 +102,12 @@ def main() -> None:
     else:
         d = {**det.to_dict(), "verifier_model": None, "ground_model": None,
              "openings_model": None}  # applied here
-        jobs = [("train", BASE + i, True) for i in range(a.scenes)]  # "train": the eval mix
+        jobs = [("train", a.base + i, True) for i in range(a.scenes)]  # "train": the eval mix
         c = VF.collect(d, jobs, idf.verifier.proposal, None, max(2, det.burst_frames),
                        a.workers, print, 0)
         f.parent.mkdir(parents=True, exist_ok=True)
         VF.save_candidates(c, str(f))
-    out = {"scenes": a.scenes, "seeds": [BASE, BASE + a.scenes - 1], **compare(c, idf)}
+    out = {"scenes": a.scenes, "seeds": [a.base, a.base + a.scenes - 1], **compare(c, idf)}
     text = json.dumps(out, indent=2)
     print(text)
     if a.json:
