@@ -297,6 +297,10 @@ def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.nd
     t = Tally(scenes=1, pallets=len(truth))
     state = None if moving is None else MOTION_STATES[int(bool(moving))]
     owner = [_match_truth(f.laser.pose, truth, cc) for f in fused]
+    lo, hi = cc.envelope_dist
+    tp = np.asarray(truth, dtype=float).reshape(-1, 3)
+    dist = np.hypot(tp[:, 0], tp[:, 1])
+    in_env = (dist >= lo) & (dist <= hi) & (np.abs(tp[:, 2]) <= np.deg2rad(cc.envelope_yaw_deg))
     for f, k in zip(fused, owner, strict=True):
         if k < 0:
             t.laser_fp += 1
@@ -310,22 +314,18 @@ def evaluate(fused: list[FusedIdentification], truth: np.ndarray, in_view: np.nd
             cam = true_cams[k] if true_cams is not None else None
             d = _pair_mhd(f, cam) if cam is not None else None
             if d is not None:
-                p = truth[k]
                 t.true_pair_mhd.append(d)
-                t.true_pair_yaw_deg.append(float(abs(np.degrees(p[2]))))
-                t.true_pair_env.append(bool(
-                    cc.envelope_dist[0] <= float(np.hypot(p[0], p[1])) <= cc.envelope_dist[1]
-                    and abs(p[2]) <= np.deg2rad(cc.envelope_yaw_deg)))
+                t.true_pair_yaw_deg.append(float(abs(np.degrees(truth[k][2]))))
+                t.true_pair_env.append(bool(in_env[k]))
         if f.confirmed:
             t.confirmed += 1
             if k < 0:
                 t.confirmed_false += 1
                 t.false_examples.append({"scene": tag, "laser": [f.laser.x, f.laser.y,
                                          f.laser.theta], "mahalanobis": f.mahalanobis})
-    lo, hi = cc.envelope_dist
-    for i, p in enumerate(truth):
-        d = float(np.hypot(p[0], p[1]))
-        env = lo <= d <= hi and abs(p[2]) <= np.deg2rad(cc.envelope_yaw_deg)
+    for i in range(len(tp)):
+        d = float(dist[i])
+        env = bool(in_env[i])
         mine = [j for j, k in enumerate(owner) if k == i]
         found = bool(mine)
         conf = any(fused[j].confirmed for j in mine)
